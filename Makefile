@@ -1,0 +1,32 @@
+# AVPLUG — `make demo`, `make test`, `make bench`. Every target creates .venv on first use (scripts/bootstrap.sh).
+SHELL := /bin/bash
+VENV := .venv
+PY := $(VENV)/bin/python
+SCENE ?= tabletop
+TIER ?= 1
+SEED ?= 0
+POLICY ?= avplug
+BENCH_OUT ?= bench_out
+PYTEST_ARGS ?=
+
+.PHONY: venv test test-unit demo bench colcon clean
+
+venv:
+	@bash scripts/bootstrap.sh
+
+# Full suite: unit + rclpy integration + bag replay. pytest exit 5 ("no tests collected") is a failure here.
+test: venv
+	@$(PY) -m pytest test $(PYTEST_ARGS); rc=$$?; \
+	if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests — that is a failure" >&2; exit 1; fi; exit $$rc
+
+demo: venv
+	@bash ros_ws/run_graph.sh --scene $(SCENE) --tier $(TIER) --seed $(SEED) --policy $(POLICY)
+
+bench: venv
+	@$(VENV)/bin/avplug-bench rollouts --scene all --tier all --policy all --rollouts 6 --seed 0 --jobs 2 --out $(BENCH_OUT)
+
+colcon: venv
+	@cd ros_ws && ../$(VENV)/bin/colcon build --symlink-install
+
+clean:
+	rm -rf ros_ws/build ros_ws/install ros_ws/log $(BENCH_OUT)

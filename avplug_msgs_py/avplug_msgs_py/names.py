@@ -1,0 +1,50 @@
+"""Every topic, service and frame name of the AVPLUG graph.
+
+Nodes use these constants, never string literals, so a remapping or a rename happens here only. Each module that
+defines how a payload travels in standard types (``voxel_grid``, ``grasp_msgs``, ``plan_msgs``, ``sim_msgs``,
+``status``) documents its convention next to its codec.
+"""
+
+# --- frames ---------------------------------------------------------------------------------------------------
+WORLD_FRAME = 'world'  # origin at the worksurface centre, z up against gravity, worksurface at z = 0
+CAMERA_OPTICAL_FRAME = 'wrist_camera_optical_frame'  # +z optical axis (= suction approach), +x right, +y down
+BASE_FRAME = 'base_link'
+
+# --- camera topics (CONTRACT.md; published by sim_bridge or a real driver remapped onto them) ------------------
+COLOR_IMAGE_TOPIC = '/wrist_camera/color/image_raw'  # sensor_msgs/Image rgb8
+DEPTH_IMAGE_TOPIC = '/wrist_camera/depth/image_raw'  # sensor_msgs/Image 32FC1, metres, NaN = no return
+DEPTH_CAMERA_INFO_TOPIC = '/wrist_camera/depth/camera_info'  # sensor_msgs/CameraInfo
+POINTS_TOPIC = '/wrist_camera/points'  # sensor_msgs/PointCloud2 float32 x,y,z in CAMERA_OPTICAL_FRAME
+CAMERA_POSE_TOPIC = '/wrist_camera/pose'  # geometry_msgs/PoseStamped in WORLD_FRAME, same stamp as the images
+JOINT_STATES_TOPIC = '/joint_states'  # sensor_msgs/JointState
+
+# --- octree_mapper ----------------------------------------------------------------------------------------------
+SUPPORT_PLANE_TOPIC = '/avplug/map/support_plane'  # nav_msgs/OccupancyGrid, the voxel layer at z = 0
+OCCUPIED_VOXELS_TOPIC = '/avplug/map/occupied_voxels'  # sensor_msgs/PointCloud2 (x,y,z), for RViz / Foxglove
+VOXEL_MAP_TOPIC = '/avplug/map/voxels'  # the full 3-state map, see avplug_msgs_py.voxel_grid
+MAP_RESET_SERVICE = '/avplug/map/reset'  # std_srvs/Trigger
+GET_SUPPORT_PLANE_SERVICE = '/avplug/map/get_support_plane'  # nav_msgs/GetMap
+
+# --- target_detector --------------------------------------------------------------------------------------------
+TARGET_MASK_TOPIC = '/avplug/target/mask'  # sensor_msgs/Image mono8 (255 = target), header of the colour image
+TARGET_POINTS_TOPIC = '/avplug/target/points'  # sensor_msgs/PointCloud2 x,y,z in WORLD_FRAME (may be empty)
+
+# --- suction_grasp_planner --------------------------------------------------------------------------------------
+PLAN_GRASP_SERVICE = '/avplug/grasp/plan'  # see avplug_msgs_py.grasp_msgs
+GRASP_POSE_TOPIC = '/avplug/grasp/pose'  # geometry_msgs/PoseStamped, the chosen grasp
+GRASP_CANDIDATES_TOPIC = '/avplug/grasp/candidates'  # visualization_msgs/MarkerArray
+
+# --- view_planner -----------------------------------------------------------------------------------------------
+PLAN_VIEW_SERVICE = '/avplug/planner/plan'  # see avplug_msgs_py.plan_msgs
+CHOSEN_VIEW_TOPIC = '/avplug/planner/chosen_view'  # geometry_msgs/PoseStamped (camera optical frame pose)
+CANDIDATE_VIEWS_TOPIC = '/avplug/planner/candidates'  # geometry_msgs/PoseArray
+CANDIDATE_GAINS_TOPIC = '/avplug/planner/gains'  # visualization_msgs/MarkerArray coloured by gain
+PLAN_TIME_TOPIC = '/avplug/planner/plan_time_ms'  # std_msgs/Float64
+
+# --- arm_executive ----------------------------------------------------------------------------------------------
+EXECUTIVE_STATUS_TOPIC = '/avplug/executive/status'  # std_msgs/String, one JSON object (avplug_msgs_py.status)
+
+# --- sim_bridge (sim-only namespace and commands) ---------------------------------------------------------------
+SIM_TARGET_MASK_TOPIC = '/sim/target_mask'  # sensor_msgs/Image mono8 ground-truth mask, same stamp as the images
+SIM_SCENE_MARKERS_TOPIC = '/sim/scene_markers'  # visualization_msgs/MarkerArray of the scene's meshes
+# motion / grasp / reset commands: see avplug_msgs_py.sim_msgs

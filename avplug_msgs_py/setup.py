@@ -1,0 +1,23 @@
+from setuptools import find_packages, setup
+
+PACKAGE = 'avplug_msgs_py'
+
+setup(
+    name=PACKAGE,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
+        ('share/' + PACKAGE, ['package.xml']),
+    ],
+    install_requires=['setuptools', 'numpy'],
+    zip_safe=True,
+    maintainer='AVPLUG team',
+    maintainer_email='avplug@example.com',
+    description='AVPLUG contract package: names, QoS and numpy codecs for standard ROS 2 messages.',
+    license='Apache-2.0',
+    entry_points={'console_scripts': [
+        # test helpers for the DDS round trip (issue 2): publish / receive a 640x480 cloud
+        'avplug-cloud-probe = avplug_msgs_py.probe:main',
+    ]},
+)

@@ -1,0 +1,1 @@
+"""Command-line tools of the robot-side stack (bags)."""
