@@ -16,8 +16,4 @@ setup(
     maintainer_email='avplug@example.com',
     description='AVPLUG contract package: names, QoS and numpy codecs for standard ROS 2 messages.',
     license='Apache-2.0',
-    entry_points={'console_scripts': [
-        # test helpers for the DDS round trip (issue 2): publish / receive a 640x480 cloud
-        'avplug-cloud-probe = avplug_msgs_py.probe:main',
-    ]},
 )

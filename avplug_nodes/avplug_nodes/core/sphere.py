@@ -94,6 +94,20 @@ class View:
         """4x4 T_world_camera (optical frame)."""
         return look_at_pose(self.p, self.c)
 
+    @staticmethod
+    def from_pose(T_world_camera: np.ndarray) -> 'View':
+        """The view of a camera pose: p = its origin, c = where its optical axis meets z = 0.
+
+        Raises ValueError when the optical axis does not point down towards the worksurface.
+        """
+        T = np.asarray(T_world_camera, dtype=np.float64)
+        p, z = T[:3, 3], T[:3, 2]
+        if z[2] > -1e-9:
+            raise ValueError('optical axis does not meet the worksurface (it points up or sideways)')
+        c = p + z * (-p[2] / z[2])
+        c[2] = 0.0
+        return View.from_arrays(p, c)
+
     def angles_deg(self) -> tuple[float, float]:
         theta, phi, _ = cartesian_to_spherical(self.p)
         return float(theta), float(phi)

@@ -1,0 +1,1 @@
+"""avplug-bench: per-component benchmarks and the rollout harness (see cli.py)."""
