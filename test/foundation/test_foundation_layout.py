@@ -1,0 +1,172 @@
+"""Foundation: layout, ament_python packaging, colcon build, docker file, two-command setup."""
+from __future__ import annotations
+
+import ast
+import os
+import re
+import shutil
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+PACKAGES = ('avplug_msgs_py', 'avplug_nodes', 'sim_bridge')
+VENV_BIN = Path(sys.prefix) / 'bin'
+
+
+def console_scripts(package: str) -> dict[str, str]:
+    """name -> 'module:function' parsed from the package's setup.py (without running it)."""
+    tree = ast.parse((ROOT / package / 'setup.py').read_text())
+    scripts: dict[str, str] = {}
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Constant) and isinstance(node.value, str) and re.fullmatch(
+                r'[\w.-]+ = [\w.]+:\w+', node.value):
+            name, target = (s.strip() for s in node.value.split('='))
+            scripts[name] = target
+    return scripts
+
+
+def test_top_level_layout():
+    for entry in ('ros_ws', 'avplug_nodes', 'avplug_msgs_py', 'sim_bridge', 'test', 'docker', 'README.md',
+                  'Makefile', '.ci/run', 'requirements.txt'):
+        assert (ROOT / entry).exists(), entry
+    for package in PACKAGES:
+        link = ROOT / 'ros_ws' / 'src' / package
+        assert link.is_symlink() and link.resolve() == (ROOT / package).resolve(), link
+
+
+@pytest.mark.parametrize('package', PACKAGES)
+def test_ament_python_package(package):
+    pkg = ROOT / package
+    root = ET.parse(pkg / 'package.xml').getroot()
+    assert root.tag == 'package' and root.get('format') == '3'
+    assert root.findtext('name') == package
+    assert root.find('export/build_type').text == 'ament_python'
+    depends = {e.text for e in root if e.tag.endswith('depend')}
+    assert 'rclpy' in depends
+    if package != 'avplug_msgs_py':
+        assert 'avplug_msgs_py' in depends
+    if package == 'sim_bridge':
+        assert 'avplug_nodes' in depends
+    assert (pkg / 'resource' / package).is_file()
+    cfg = (pkg / 'setup.cfg').read_text()
+    assert f'script_dir=$base/lib/{package}' in cfg and f'install_scripts=$base/lib/{package}' in cfg
+    assert (pkg / package / '__init__.py').is_file()
+
+
+def test_every_console_script_resolves():
+    """Each declared entry point names an importable module with that function (and is on the venv's PATH)."""
+    import importlib
+
+    for package in PACKAGES:
+        for name, target in console_scripts(package).items():
+            module_name, func = target.split(':')
+            module = importlib.import_module(module_name)
+            assert callable(getattr(module, func)), target
+            assert (VENV_BIN / name).exists(), name
+
+
+def test_contract_executables_declared():
+    nodes = console_scripts('avplug_nodes')
+    for exe in ('octree_mapper', 'target_detector', 'view_planner', 'suction_grasp_planner', 'arm_executive'):
+        assert exe in nodes
+    assert 'sim_bridge' in console_scripts('sim_bridge')
+    assert 'avplug-bench' in console_scripts('sim_bridge')
+
+
+def test_robot_side_never_imports_the_simulator():
+    """Dependencies point one way: avplug_nodes and avplug_msgs_py never import sim_bridge or pybullet."""
+    offenders = []
+    for package in ('avplug_nodes', 'avplug_msgs_py'):
+        for path in (ROOT / package / package).rglob('*.py'):
+            for node in ast.walk(ast.parse(path.read_text())):
+                names = []
+                if isinstance(node, ast.Import):
+                    names = [a.name for a in node.names]
+                elif isinstance(node, ast.ImportFrom) and node.module:
+                    names = [node.module]
+                offenders += [f'{path.relative_to(ROOT)}: {n}' for n in names
+                              if n.split('.')[0] in ('sim_bridge', 'pybullet')]
+    assert not offenders, offenders
+
+
+def test_cores_are_ros_free():
+    offenders = []
+    for path in (ROOT / 'avplug_nodes' / 'avplug_nodes' / 'core').rglob('*.py'):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module]
+            offenders += [f'{path.name}: {n}' for n in names if n.split('.')[0] in (
+                'rclpy', 'sensor_msgs', 'geometry_msgs', 'nav_msgs', 'std_msgs', 'std_srvs', 'visualization_msgs')]
+    assert not offenders, offenders
+
+
+def _copy_packages(dst: Path) -> Path:
+    ignore = shutil.ignore_patterns('*.egg-info', '__pycache__', 'build', 'install', 'log')
+    for package in PACKAGES:
+        shutil.copytree(ROOT / package, dst / package, ignore=ignore, symlinks=True)
+    src = dst / 'ros_ws' / 'src'
+    src.mkdir(parents=True)
+    for package in PACKAGES:
+        os.symlink(f'../../{package}', src / package)
+    return dst / 'ros_ws'
+
+
+def test_colcon_build_installs_every_executable(tmp_path):
+    colcon = VENV_BIN / 'colcon'
+    assert colcon.exists(), 'colcon-core is part of requirements.txt'
+    ws = _copy_packages(tmp_path)
+    env = dict(os.environ, COLCON_HOME=str(tmp_path / 'colcon_home'))
+    result = subprocess.run([str(colcon), 'build'], cwd=ws, env=env, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stdout[-4000:] + result.stderr[-4000:]
+    for package in PACKAGES:
+        for exe in console_scripts(package):
+            assert (ws / 'install' / package / 'lib' / package / exe).is_file(), f'{package}/{exe}'
+    # the install runs in the install's own environment: a console script from it imports its package from it
+    probe = subprocess.run(
+        ['bash', '-c', f'source install/setup.bash && {ws}/install/sim_bridge/lib/sim_bridge/avplug-bench --help'],
+        cwd=ws, capture_output=True, text=True, timeout=120, env=env)
+    assert probe.returncode == 0, probe.stdout + probe.stderr
+    assert 'rollouts' in probe.stdout
+
+
+def test_dockerfile_names_only_existing_executables():
+    """No Docker engine runs here: check statically what the image would build and run."""
+    text = (ROOT / 'docker' / 'Dockerfile').read_text()
+    assert text.startswith('#') and re.search(r'^FROM ros:jazzy', text, re.M)
+    assert 'colcon build' in text
+    declared = {pkg: set(console_scripts(pkg)) for pkg in PACKAGES}
+    named = re.findall(r'for exe in ([\w ]+);', text)
+    assert named, 'the Dockerfile checks the node executables after colcon build'
+    for exe in named[0].split():
+        assert exe in declared['avplug_nodes'], exe
+    for pkg, exe in re.findall(r'ros2 (?:run|pkg executables) (\w+)(?: \| grep -qw)? ?(\w+)?', text):
+        assert pkg in PACKAGES, pkg
+        if exe:
+            assert exe in declared[pkg], f'{pkg} {exe}'
+    for copied in re.findall(r'^COPY (\S+)', text, re.M):
+        assert (ROOT / copied).exists(), copied
+    requirements = [line.split('==')[0] for line in (ROOT / 'docker' / 'requirements-docker.txt').read_text().splitlines()
+                    if line.strip() and not line.startswith('#')]
+    assert not [r for r in requirements if r.startswith('ros-')], 'the ROS image provides rclpy; pip must not shadow it'
+
+
+def test_bootstrap_second_run_is_a_no_op():
+    """With nothing changed, the stamp makes the setup step skip pip entirely (prints nothing, exits 0)."""
+    result = subprocess.run(['bash', str(ROOT / 'scripts' / 'bootstrap.sh')], capture_output=True, text=True,
+                            timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert 'installing' not in result.stderr, result.stderr
+
+
+def test_readme_gives_the_two_commands():
+    text = (ROOT / 'README.md').read_text()
+    assert 'make demo' in text and 'make test' in text
+    ci = (ROOT / '.ci' / 'run').read_text()
+    assert 'make test' in ci
