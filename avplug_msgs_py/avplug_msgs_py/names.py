@@ -40,6 +40,8 @@ CHOSEN_VIEW_TOPIC = '/avplug/planner/chosen_view'  # geometry_msgs/PoseStamped (
 CANDIDATE_VIEWS_TOPIC = '/avplug/planner/candidates'  # geometry_msgs/PoseArray
 CANDIDATE_GAINS_TOPIC = '/avplug/planner/gains'  # visualization_msgs/MarkerArray coloured by gain
 PLAN_TIME_TOPIC = '/avplug/planner/plan_time_ms'  # std_msgs/Float64
+PLANNER_RESET_SERVICE = '/avplug/planner/reset'  # std_srvs/Trigger: new episode (GridSearch forgets its visits)
+PLANNER_STATUS_TOPIC = '/avplug/planner/status'  # std_msgs/String, one JSON object per plan (latched), see plan_msgs
 
 # --- arm_executive ----------------------------------------------------------------------------------------------
 EXECUTIVE_STATUS_TOPIC = '/avplug/executive/status'  # std_msgs/String, one JSON object (avplug_msgs_py.status)
@@ -48,3 +50,12 @@ EXECUTIVE_STATUS_TOPIC = '/avplug/executive/status'  # std_msgs/String, one JSON
 SIM_TARGET_MASK_TOPIC = '/sim/target_mask'  # sensor_msgs/Image mono8 ground-truth mask, same stamp as the images
 SIM_SCENE_MARKERS_TOPIC = '/sim/scene_markers'  # visualization_msgs/MarkerArray of the scene's meshes
 # motion / grasp / reset commands: see avplug_msgs_py.sim_msgs
+
+# --- avplug-cloud-talker / avplug-cloud-listener (DDS round-trip probe, avplug_nodes.tools.cloud_probe) ---------
+PROBE_CLOUD_TOPIC = '/avplug/probe/cloud'  # sensor_msgs/PointCloud2, the talker's deterministic 640x480 cloud
+PROBE_ACK_TOPIC = '/avplug/probe/cloud_ack'  # std_msgs/String, one JSON object: the listener's digest of the cloud
+SIM_MOVE_CAMERA_SERVICE = '/sim/move_camera'  # nav_msgs/srv/GetPlan, see avplug_msgs_py.sim_msgs
+SIM_EXECUTE_GRASP_SERVICE = '/sim/execute_grasp'  # nav_msgs/srv/GetPlan, see avplug_msgs_py.sim_msgs
+SIM_GRASP_RESULT_TOPIC = '/sim/grasp_result'  # std_msgs/String (latched) JSON outcome of the last grasp execution
+SIM_RESET_SCENE_SERVICE = '/sim/reset_scene'  # std_srvs/srv/Trigger: rebuild with the node's scene/tier/seed
+SIM_STATUS_TOPIC = '/sim/status'  # std_msgs/String (latched) JSON: the sim_bridge's last event (move refusals...)

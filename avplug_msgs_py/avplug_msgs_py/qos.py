@@ -1,0 +1,60 @@
+"""QoS profiles of the AVPLUG graph (the one module of this package that imports ``rclpy``, for ``rclpy.qos``).
+
+* ``SENSOR_DATA_QOS`` — camera streams (images, camera info, clouds, camera pose): best effort, keep last 5, volatile,
+  the same as rclpy's ``qos_profile_sensor_data``. A late frame is worth less than the next one.
+* ``LATCHED_QOS`` — maps, plans, chosen views, status: reliable, transient local, keep last 1, so a subscriber that
+  joins late (RViz, a test) still gets the latest value.
+* ``RELIABLE_QOS`` — everything else that must not be dropped: reliable, volatile, keep last 10.
+
+A best-effort publisher does not match a reliable subscriber; subscribe to camera topics with ``SENSOR_DATA_QOS``.
+"""
+from __future__ import annotations
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from avplug_msgs_py import names
+
+SENSOR_DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.BEST_EFFORT,
+                             durability=DurabilityPolicy.VOLATILE)
+LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+RELIABLE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.VOLATILE)
+
+# The profile of every topic of names.py (looked up by name so a missing constant does not break the import).
+_TOPIC_PROFILES = {
+    'COLOR_IMAGE_TOPIC': SENSOR_DATA_QOS,
+    'DEPTH_IMAGE_TOPIC': SENSOR_DATA_QOS,
+    'DEPTH_CAMERA_INFO_TOPIC': SENSOR_DATA_QOS,
+    'POINTS_TOPIC': SENSOR_DATA_QOS,
+    'CAMERA_POSE_TOPIC': SENSOR_DATA_QOS,
+    'JOINT_STATES_TOPIC': SENSOR_DATA_QOS,
+    'SIM_TARGET_MASK_TOPIC': SENSOR_DATA_QOS,
+    'TARGET_MASK_TOPIC': SENSOR_DATA_QOS,
+    'TARGET_POINTS_TOPIC': SENSOR_DATA_QOS,
+    'SUPPORT_PLANE_TOPIC': LATCHED_QOS,
+    'OCCUPIED_VOXELS_TOPIC': LATCHED_QOS,
+    'VOXEL_MAP_TOPIC': LATCHED_QOS,
+    'GRASP_POSE_TOPIC': LATCHED_QOS,
+    'GRASP_CANDIDATES_TOPIC': LATCHED_QOS,
+    'CHOSEN_VIEW_TOPIC': LATCHED_QOS,
+    'CANDIDATE_VIEWS_TOPIC': LATCHED_QOS,
+    'CANDIDATE_GAINS_TOPIC': LATCHED_QOS,
+    'PLAN_TIME_TOPIC': RELIABLE_QOS,
+    'EXECUTIVE_STATUS_TOPIC': LATCHED_QOS,
+    'SIM_SCENE_MARKERS_TOPIC': LATCHED_QOS,
+    'PLANNER_STATUS_TOPIC': LATCHED_QOS,
+    'SIM_GRASP_RESULT_TOPIC': LATCHED_QOS,
+    'SIM_STATUS_TOPIC': LATCHED_QOS,
+    'PROBE_CLOUD_TOPIC': SENSOR_DATA_QOS,  # the probe's default (--qos reliable overrides)
+    'PROBE_ACK_TOPIC': LATCHED_QOS,
+}
+TOPIC_QOS: dict[str, QoSProfile] = {getattr(names, k): v for k, v in _TOPIC_PROFILES.items() if hasattr(names, k)}
+
+
+def qos_for_topic(topic: str) -> QoSProfile:
+    """The documented profile of a topic of ``names``; KeyError (naming the topic) for a topic not listed."""
+    try:
+        return TOPIC_QOS[topic]
+    except KeyError:
+        raise KeyError(f'no QoS profile documented for topic {topic!r} (avplug_msgs_py.qos.TOPIC_QOS)') from None
