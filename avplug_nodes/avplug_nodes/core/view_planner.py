@@ -1,0 +1,390 @@
+"""AVPLUG: approach-vector planning for unicontact grasping (seed §3.1 "Surrogate Objective", §3.2, §4 "Recovery Mode").
+
+One ``plan`` call, on the occupancy map M of the current episode (states -1 unknown, 0 free, 1 occupied):
+
+1. **Candidate target locations U** on the support-plane slice of M (the voxel layer containing z = 0), unknown cells
+   on the worksurface only (|x|, |y| <= 0.2 m: the target rests on it, and look-at points must lie on it).
+   * partially occluded (target points visible): unknown cells whose horizontal (xy) distance to a visible target
+     point is below ``partial_distance_threshold_m``; U is drawn uniformly from them. The distance is horizontal
+     because U lives on the plane while the visible points are on the bulb's surface up to ~0.11 m above it.
+     When no unknown cell is that close (the target's surroundings are all known), the fully-occluded distribution
+     is used instead (``info['fallback']``). With ``remember_target_points`` (default) the planner keeps the target
+     points seen since ``reset`` and uses them when the current frame shows none (``info['case'] =
+     'partial_remembered'``): the target does not move, and once seen, its own lower surface is occupied in the
+     support-plane slice, so the fully-occluded Minkowski sum would rule out exactly where it is.
+   * fully occluded: for every stable pose (``target_footprints``) x 8 z-rotations, the positions where the target's
+     footprint would overlap the known region are the Minkowski sum known (+) -footprint, computed exactly on the grid
+     as a binary dilation (cv2.dilate with the footprint as kernel). The known region is the occupied cells (their
+     self-intersecting contours smoothed by dilation + erosion, as in the seed), the free cells, and the cells off the
+     worksurface. The remaining unknown positions, summed over poses x rotations with weight = pose probability / 8
+     and normalized, form the location distribution; U is sampled from it without replacement.
+2. **Outward rays**: from each u in U, rays towards ``num_outward_directions`` points spread uniformly by area over
+   the allowed patch of V (precomputed: a Fibonacci lattice in (cos theta, phi)); each ray therefore meets V inside
+   the scene's theta/phi limits at p. The ray starts where it leaves the support-plane voxel layer (half a voxel above
+   the plane: the plane's own occupied cells must not block it) and ends at p. A ray meeting no occupied voxel is a
+   clear line of sight and gives the candidate vector v = (p, -d), i.e. ``View(p, c=u)``. All rays: one raycast call.
+3. **Information gain Delta I(v)**: ``num_cone_rays`` rays uniform by solid angle in the FOV cone (half-angle
+   ``fov_cone_half_angle_deg``) around -d from p (precomputed Fibonacci cap), intersected with the support plane.
+   Delta I = (distinct unknown cells reached) / (distinct cells reached), cells on the worksurface only, 0 when none.
+   Occlusion-aware (default): each ray is cast to half a voxel above the plane and one stopped by an occupied voxel
+   reaches nothing (stricter than the seed's text: a camera cannot see the plane through an object). With
+   ``occlusion_aware_gain=False`` the seed's plain version: every ray reaches its plane intersection.
+   All cone rays of all candidates: one raycast call.
+4. **Objective (3.1)**: score = alpha * Delta I - (1 - alpha) * L(v_{t-1}, v) / (pi r), L the geodesic distance on V
+   (metres) between the current and the candidate camera positions, normalized by the longest geodesic pi r so both
+   terms lie in [0, 1]. Default alpha = 0.8: a view half a sphere away must offer 0.25 more unknown fraction than a
+   view at the current position, so gain dominates (the seed's AVPLUG travels 2-3x further than GridSearch) while
+   near-equal gains — the seed's stated reason for the term — are resolved towards the nearer view. Only views with
+   Delta I > 0 are ranked (alpha -> 0 then picks the nearest *useful* view).
+5. **Recovery**: no candidate with positive gain (or no U / no clear ray) -> ``ViewPlan('zero_gain')``; the caller
+   resets the map and plans again (seed §4 "Recovery Mode"); the caller enforces H.
+6. Resolution is the caller's map choice: ``choose_resolution(target_visible, params)`` (seed §4: 1 cm fully
+   occluded, 3 cm otherwise).
+
+Frames: world (z up, worksurface z = 0), metres. The map is duck-typed (``avplug_nodes.core.occupancy_map``
+interface: ``support_plane_slice()``, ``raycast(origins, directions, max_lengths)``). No ROS imports.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Optional
+
+import cv2
+import numpy as np
+import trimesh
+from scipy.spatial import cKDTree
+
+from avplug_nodes.core.sphere import View, ViewSphere
+from avplug_nodes.core.target_footprints import Footprint, compute_footprints, footprint_kernel
+from avplug_nodes.core.types import ViewPlan
+
+_GOLDEN = (1.0 + np.sqrt(5.0)) / 2.0
+UNKNOWN, FREE, OCCUPIED = -1, 0, 1
+
+
+@dataclass
+class AvplugParams:
+    """AVPLUG parameters (angles in degrees, lengths in metres)."""
+
+    alpha: float = 0.8  # objective weight of Delta I vs normalized geodesic distance (module docstring, step 4)
+    num_candidate_locations: int = 32  # |U|
+    num_outward_directions: int = 96  # outward rays per u, spread over the allowed patch of V
+    fov_cone_half_angle_deg: float = 22.5  # half the 45 deg vertical FOV of the 640x480 Carmine: the inscribed cone
+    num_cone_rays: int = 64  # rays per candidate view for Delta I
+    partial_distance_threshold_m: float = 0.08  # ~ the bulb's 60 mm width plus a margin
+    occlusion_aware_gain: bool = True
+    max_candidate_views: int = 256  # clear (u, p) pairs evaluated for gain; a random subset when more (bounds time)
+    max_ranked_views: int = 64  # views returned in the plan, best first
+    num_rotations: int = 8  # z-rotation bins per stable pose (seed)
+    max_stable_poses: int = 8
+    min_pose_probability: float = 0.01
+    smoothing_kernel_cells: int = 3  # dilation/erosion kernel for self-intersecting occupied contours
+    resolution_full_m: float = 0.01  # map resolution when the target starts fully occluded (seed §4)
+    resolution_partial_m: float = 0.03  # otherwise
+    max_target_points: int = 5000  # visible target points kept for the distance query (strided subsample)
+    remember_target_points: bool = True  # use the episode's earlier target points when the frame shows none
+
+
+def choose_resolution(target_visible: bool, params: AvplugParams = AvplugParams()) -> float:
+    """Map resolution (metres) for a new episode: seed §4 — finer when the target starts fully occluded."""
+    return params.resolution_partial_m if target_visible else params.resolution_full_m
+
+
+def fibonacci_patch_points(sphere: ViewSphere, n: int) -> np.ndarray:
+    """n x 3 points uniform by area on the allowed patch of V (a Fibonacci lattice in (cos theta, phi))."""
+    i = np.arange(n, dtype=np.float64)
+    ct_hi, ct_lo = np.cos(np.radians(sphere.theta_min_deg)), np.cos(np.radians(sphere.theta_max_deg))
+    ct = ct_hi - (i + 0.5) / n * (ct_hi - ct_lo)
+    frac = np.mod(i / _GOLDEN, 1.0)
+    phi = sphere.phi_min_deg + frac * (sphere.phi_max_deg - sphere.phi_min_deg)
+    return sphere.position(np.degrees(np.arccos(np.clip(ct, -1.0, 1.0))), phi)
+
+
+def fibonacci_cone_directions(half_angle_deg: float, n: int) -> np.ndarray:
+    """n x 3 unit directions uniform by solid angle in a cone of ``half_angle_deg`` around +z."""
+    i = np.arange(n, dtype=np.float64)
+    cos_t = 1.0 - (i + 0.5) / n * (1.0 - np.cos(np.radians(half_angle_deg)))
+    sin_t = np.sqrt(np.maximum(0.0, 1.0 - cos_t ** 2))
+    az = 2.0 * np.pi * i / _GOLDEN ** 2
+    return np.stack([sin_t * np.cos(az), sin_t * np.sin(az), cos_t], axis=1)
+
+
+def smooth_occupied_region(occupied: np.ndarray, kernel_cells: int = 3) -> np.ndarray:
+    """Occupied support-plane region [iy, ix] bool, its self-intersecting contours smoothed (seed §3.2).
+
+    The contours of the occupied components are found (cv2, with holes). A pixel contour that passes a pixel twice, or
+    encloses no area, is a self-intersecting / degenerate polygon; its component is smoothed by a dilation followed by
+    an erosion (closing) with a ``kernel_cells`` ellipse. The result contains the input: observed cells stay known.
+    """
+    img = np.ascontiguousarray(occupied, dtype=np.uint8)
+    if not img.any():
+        return img.astype(bool)
+    contours, _ = cv2.findContours(img, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
+    w = img.shape[1] + 1
+    flagged = np.zeros_like(img)
+    for cnt in contours:
+        pts = cnt[:, 0, :]
+        codes = pts[:, 1].astype(np.int64) * w + pts[:, 0]
+        if len(pts) < 3 or np.unique(codes).size < len(codes) or cv2.contourArea(cnt) <= 0.0:
+            flagged[pts[:, 1], pts[:, 0]] = 1
+    if not flagged.any():
+        return img.astype(bool)
+    # the whole components touched by a flagged contour
+    n, labels = cv2.connectedComponents(img, connectivity=8)
+    bad = np.unique(labels[flagged.astype(bool)])
+    bad = bad[bad > 0]
+    comp = np.isin(labels, bad).astype(np.uint8)
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (kernel_cells, kernel_cells))
+    closed = cv2.erode(cv2.dilate(comp, k), k)
+    return img.astype(bool) | closed.astype(bool)
+
+
+def _validate(p: AvplugParams) -> None:
+    """ValueError naming the first out-of-range parameter."""
+    checks = [
+        ('alpha', 0.0 <= p.alpha <= 1.0, 'in [0, 1]'),
+        ('num_candidate_locations', p.num_candidate_locations >= 1, '>= 1'),
+        ('num_outward_directions', p.num_outward_directions >= 1, '>= 1'),
+        ('num_cone_rays', p.num_cone_rays >= 1, '>= 1'),
+        ('fov_cone_half_angle_deg', 0.0 < p.fov_cone_half_angle_deg < 90.0, 'in (0, 90)'),
+        ('partial_distance_threshold_m', p.partial_distance_threshold_m > 0.0, '> 0'),
+        ('max_candidate_views', p.max_candidate_views >= 1, '>= 1'),
+        ('max_ranked_views', p.max_ranked_views >= 1, '>= 1'),
+        ('num_rotations', p.num_rotations >= 1, '>= 1'),
+        ('smoothing_kernel_cells', p.smoothing_kernel_cells >= 1, '>= 1'),
+        ('resolution_full_m', p.resolution_full_m > 0.0, '> 0'),
+        ('resolution_partial_m', p.resolution_partial_m > 0.0, '> 0'),
+    ]
+    for name, ok, what in checks:
+        if not ok:
+            raise ValueError(f'AvplugParams.{name} must be {what}, got {getattr(p, name)!r}')
+
+
+class AvplugPlanner:
+    """AVPLUG view planner (module docstring). Precomputes footprints, kernels and ray direction sets at init."""
+
+    def __init__(self, sphere: ViewSphere, target_mesh: trimesh.Trimesh, params: AvplugParams = AvplugParams()):
+        _validate(params)
+        self.sphere = sphere
+        self.params = params
+        self.footprints: list[Footprint] = compute_footprints(
+            target_mesh, params.num_rotations, params.max_stable_poses, params.min_pose_probability)
+        self._kernels: dict[float, list[tuple[np.ndarray, tuple[int, int]]]] = {}
+        for res in {params.resolution_full_m, params.resolution_partial_m}:
+            self._kernels_for(res)
+        self.patch_points = fibonacci_patch_points(sphere, params.num_outward_directions)
+        self.cone_directions = fibonacci_cone_directions(params.fov_cone_half_angle_deg, params.num_cone_rays)
+        self.initial_view: Optional[View] = None
+        self._seen_target_points = np.zeros((0, 3))
+
+    # ----------------------------------------------------------------------------------------------------- state
+    def reset(self, initial_view: View) -> None:
+        """New episode: forget the target points seen so far; keep the initial view (for reports)."""
+        self.initial_view = initial_view
+        self._seen_target_points = np.zeros((0, 3))
+
+    def _remember(self, pts: np.ndarray) -> np.ndarray:
+        """Merge the frame's target points into the episode's (1 cm voxel-deduplicated, capped); return the points
+        to plan with: the frame's, or the remembered ones when the frame has none."""
+        p = self.params
+        if not p.remember_target_points:
+            return pts
+        if len(pts):
+            allp = np.concatenate([self._seen_target_points, pts])
+            _, first = np.unique(np.floor(allp / 0.01).astype(np.int64), axis=0, return_index=True)
+            merged = allp[np.sort(first)]
+            if len(merged) > p.max_target_points:
+                merged = merged[:: int(np.ceil(len(merged) / p.max_target_points))]
+            self._seen_target_points = merged
+            return pts
+        return self._seen_target_points
+
+    def _kernels_for(self, resolution_m: float) -> list[tuple[np.ndarray, tuple[int, int]]]:
+        key = round(float(resolution_m), 9)
+        if key not in self._kernels:
+            self._kernels[key] = [footprint_kernel(f.polygon_xy_m, resolution_m) for f in self.footprints]
+        return self._kernels[key]
+
+    # --------------------------------------------------------------------------------------------------- step 1
+    def _cell_centres(self, sl) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        ny, nx = sl.states.shape
+        res = float(sl.resolution_m)
+        xs = float(sl.origin_xy[0]) + (np.arange(nx) + 0.5) * res
+        ys = float(sl.origin_xy[1]) + (np.arange(ny) + 0.5) * res
+        h = self.sphere.worksurface_half_extent_m + 1e-9
+        on_ws = (np.abs(ys)[:, None] <= h) & (np.abs(xs)[None, :] <= h)
+        return xs, ys, on_ws
+
+    def location_distribution(self, sl) -> np.ndarray:
+        """Fully-occluded location distribution [iy, ix] float64 on the slice: sums to 1, or all zeros when the
+        target's footprint fits in no unknown region of the worksurface."""
+        states = np.asarray(sl.states)
+        _, _, on_ws = self._cell_centres(sl)
+        occupied = smooth_occupied_region(states == OCCUPIED, self.params.smoothing_kernel_cells)
+        known = (occupied | (states == FREE) | ~on_ws).astype(np.uint8)
+        free_cells = (states == UNKNOWN) & on_ws & ~occupied
+        dist = np.zeros(states.shape, dtype=np.float64)
+        if not free_cells.any():
+            return dist
+        for fp, (kernel, anchor) in zip(self.footprints, self._kernels_for(sl.resolution_m)):
+            # cells off the slice carry no information: the default border leaves them unknown
+            seen_if_there = cv2.dilate(known, kernel, anchor=anchor)
+            dist += fp.weight * (free_cells & (seen_if_there == 0))
+        total = dist.sum()
+        return dist / total if total > 0 else dist
+
+    def candidate_locations(self, sl, target_points_world: np.ndarray, rng: np.random.Generator
+                            ) -> tuple[np.ndarray, dict]:
+        """U: M x 3 world points (z = 0) on unknown worksurface cells, and info {'case', 'fallback', 'support'}."""
+        p = self.params
+        states = np.asarray(sl.states)
+        xs, ys, on_ws = self._cell_centres(sl)
+        info: dict = {'case': 'full', 'fallback': False}
+        pts = np.asarray(target_points_world, dtype=np.float64).reshape(-1, 3)
+        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        visible_now = len(pts) > 0
+        pts = self._remember(pts)
+        weights = None
+        if len(pts):
+            info['case'] = 'partial' if visible_now else 'partial_remembered'
+            if len(pts) > p.max_target_points:
+                pts = pts[:: int(np.ceil(len(pts) / p.max_target_points))]
+            iy, ix = np.nonzero((states == UNKNOWN) & on_ws)
+            d, _ = cKDTree(pts[:, :2]).query(np.stack([xs[ix], ys[iy]], axis=1), k=1,
+                                             distance_upper_bound=p.partial_distance_threshold_m)
+            near = np.isfinite(d) & (d <= p.partial_distance_threshold_m)
+            iy, ix = iy[near], ix[near]
+            if len(iy) == 0:
+                info['fallback'] = True
+        if not len(pts) or info['fallback']:
+            dist = self.location_distribution(sl)
+            iy, ix = np.nonzero(dist > 0)
+            weights = dist[iy, ix]
+        info['support'] = int(len(iy))
+        if len(iy) == 0:
+            return np.zeros((0, 3)), info
+        m = min(p.num_candidate_locations, len(iy))
+        pick = rng.choice(len(iy), size=m, replace=False, p=None if weights is None else weights / weights.sum())
+        pick = np.sort(pick)  # order does not matter; sorting keeps later stages independent of draw order
+        U = np.stack([xs[ix[pick]], ys[iy[pick]], np.zeros(m)], axis=1)
+        return U, info
+
+    # --------------------------------------------------------------------------------------------------- step 2
+    def outward_candidates(self, occ_map, U: np.ndarray, plane_z_m: float, resolution_m: float
+                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Clear outward rays from U to the patch points. Returns (positions N x 3 on V, look-at points N x 3 (= u),
+        location index N) of the candidate vectors v = (p, -d)."""
+        if len(U) == 0:
+            return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, dtype=np.int64)
+        z_top = plane_z_m + 0.51 * resolution_m  # just above the support-plane voxel layer
+        Q = self.patch_points[self.patch_points[:, 2] > z_top + 1e-6]
+        d = Q[None, :, :] - U[:, None, :]  # M x D x 3
+        d /= np.linalg.norm(d, axis=2, keepdims=True)
+        t0 = (z_top - U[:, None, 2]) / d[..., 2]  # where the ray leaves the plane layer
+        origins = U[:, None, :] + d * t0[..., None]
+        lengths = np.linalg.norm(Q[None, :, :] - origins, axis=2)
+        res = occ_map.raycast(origins.reshape(-1, 3), d.reshape(-1, 3), lengths.reshape(-1))
+        clear = ~np.asarray(res.hit, dtype=bool).reshape(len(U), len(Q))
+        iu, iq = np.nonzero(clear)
+        return Q[iq], U[iu], iu
+
+    # --------------------------------------------------------------------------------------------------- step 3
+    def information_gain(self, occ_map, sl, positions: np.ndarray, look_at: np.ndarray,
+                         occlusion_aware: Optional[bool] = None) -> np.ndarray:
+        """Delta I in [0, 1] of each view (p, c): unknown fraction of the distinct worksurface cells its FOV-cone rays
+        reach on the support plane (module docstring, step 3)."""
+        n = len(positions)
+        if n == 0:
+            return np.zeros(0)
+        aware = self.params.occlusion_aware_gain if occlusion_aware is None else occlusion_aware
+        states = np.asarray(sl.states)
+        ny, nx = states.shape
+        res = float(sl.resolution_m)
+        plane_z = float(sl.z_m)
+        axis = look_at - positions
+        axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+        # an orthonormal frame per view around the optical axis (roll is irrelevant: the cone is symmetric)
+        helper = np.where(np.abs(axis[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
+        ex = np.cross(helper, axis)
+        ex /= np.linalg.norm(ex, axis=1, keepdims=True)
+        ey = np.cross(axis, ex)
+        c = self.cone_directions
+        dirs = (c[None, :, 0:1] * ex[:, None, :] + c[None, :, 1:2] * ey[:, None, :]
+                + c[None, :, 2:3] * axis[:, None, :])  # N x K x 3
+        dz = dirs[..., 2]
+        down = dz < -1e-9
+        safe_dz = np.where(down, dz, -1.0)
+        t_plane = (plane_z - positions[:, None, 2]) / safe_dz
+        hit_xy = positions[:, None, :2] + dirs[..., :2] * t_plane[..., None]
+        ix = np.floor((hit_xy[..., 0] - float(sl.origin_xy[0])) / res).astype(np.int64)
+        iy = np.floor((hit_xy[..., 1] - float(sl.origin_xy[1])) / res).astype(np.int64)
+        h = self.sphere.worksurface_half_extent_m + 1e-9
+        valid = down & (t_plane > 0) & (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny) \
+            & (np.abs(hit_xy[..., 0]) <= h + 0.5 * res) & (np.abs(hit_xy[..., 1]) <= h + 0.5 * res)
+        if aware and valid.any():
+            vi, vk = np.nonzero(valid)
+            z_top = plane_z + 0.51 * res
+            t_top = (z_top - positions[vi, 2]) / dz[vi, vk]
+            r = occ_map.raycast(positions[vi], dirs[vi, vk], np.maximum(t_top, 0.0))
+            blocked = np.asarray(r.hit, dtype=bool)
+            valid[vi[blocked], vk[blocked]] = False
+        vi, vk = np.nonzero(valid)
+        if len(vi) == 0:
+            return np.zeros(n)
+        cell = iy[vi, vk] * nx + ix[vi, vk]
+        key = np.unique(vi.astype(np.int64) * (nx * ny) + cell)  # distinct (view, cell) pairs
+        view_of = key // (nx * ny)
+        unknown = states.reshape(-1)[key % (nx * ny)] == UNKNOWN
+        reached = np.bincount(view_of, minlength=n).astype(np.float64)
+        unk = np.bincount(view_of, weights=unknown.astype(np.float64), minlength=n)
+        return np.divide(unk, reached, out=np.zeros(n), where=reached > 0)
+
+    # --------------------------------------------------------------------------------------------------- step 4
+    def objective(self, gains: np.ndarray, positions: np.ndarray, current_view: Optional[View]) -> np.ndarray:
+        """alpha * Delta I - (1 - alpha) * L / (pi r); L = geodesic distance (m) from the current camera position."""
+        a = float(self.params.alpha)
+        if current_view is None or len(positions) == 0:
+            return a * gains
+        L = self.sphere.geodesic(current_view.p[None, :], positions) / (np.pi * self.sphere.radius_m)
+        return a * gains - (1.0 - a) * L
+
+    # ------------------------------------------------------------------------------------------------------ plan
+    def plan(self, occ_map, target_points_world: np.ndarray, current_view: Optional[View],
+             rng: np.random.Generator) -> ViewPlan:
+        """Next view: ``ViewPlan('ok', ranked views)`` or ``ViewPlan('zero_gain')`` (recovery: reset the map)."""
+        p = self.params
+        t = {}
+        t_start = time.perf_counter()
+        sl = occ_map.support_plane_slice()
+        t['slice'] = time.perf_counter()
+        U, info = self.candidate_locations(sl, target_points_world, rng)
+        t['candidates'] = time.perf_counter()
+        P, C, iu = self.outward_candidates(occ_map, U, float(sl.z_m), float(sl.resolution_m))
+        info['num_locations'] = int(len(U))
+        info['num_clear_rays'] = int(len(P))
+        if len(P) > p.max_candidate_views:
+            keep = np.sort(rng.choice(len(P), size=p.max_candidate_views, replace=False))
+            P, C, iu = P[keep], C[keep], iu[keep]
+        t['outward_rays'] = time.perf_counter()
+        gains = self.information_gain(occ_map, sl, P, C)
+        t['gain'] = time.perf_counter()
+        scores = self.objective(gains, P, current_view)
+        useful = np.nonzero(gains > 0.0)[0]
+        order = useful[np.lexsort((-gains[useful], -scores[useful]))][: p.max_ranked_views]
+        t['rank'] = time.perf_counter()
+        timings, prev = {}, t_start
+        for name, stamp in t.items():
+            timings[name] = 1e3 * (stamp - prev)
+            prev = stamp
+        timings['total'] = 1e3 * (prev - t_start)
+        info['num_candidate_views'] = int(len(P))
+        info['resolution_m'] = float(sl.resolution_m)
+        info['candidate_positions'] = P
+        info['candidate_look_at'] = C
+        info['candidate_gains'] = gains
+        info['locations'] = U
+        if len(order) == 0:
+            return ViewPlan('zero_gain', [], np.zeros(0), np.zeros(0), timings, info)
+        views = [View.from_arrays(P[i], C[i]) for i in order]
+        return ViewPlan('ok', views, gains[order], scores[order], timings, info)

@@ -1,0 +1,290 @@
+"""``view_planner`` node: AVPLUG or GridSearch behind a nav_msgs/GetPlan service (wire format: avplug_msgs_py.plan_msgs).
+
+Subscribes: VOXEL_MAP_TOPIC (the mapper's 3-state map, ``avplug_msgs_py.voxel_grid``), TARGET_POINTS_TOPIC
+(PointCloud2, world, possibly empty). Services: PLAN_VIEW_SERVICE (GetPlan), PLANNER_RESET_SERVICE (Trigger).
+Publishes: CHOSEN_VIEW_TOPIC, CANDIDATE_VIEWS_TOPIC, CANDIDATE_GAINS_TOPIC, PLAN_TIME_TOPIC, PLANNER_STATUS_TOPIC.
+
+Parameters: ``policy`` (avplug | gridsearch), ``scene`` (tabletop | counter | physical_counter: the sphere V and its
+limits) or explicit ``sphere_radius_m`` / ``theta_min_deg`` / ``theta_max_deg`` / ``phi_min_deg`` /
+``phi_max_deg`` (NaN = the scene's), ``alpha`` and the other AvplugParams fields, ``grid_step_deg``,
+``target_mesh_path`` ('' = the packaged models/a19_bulb.stl), ``seed`` (the planner's rng is re-seeded with it on
+every reset, so an episode replays identically), ``wait_timeout_s`` (how long a plan request waits for the map and
+target points of its stamp).
+
+Threading: subscriptions and services are in separate callback groups of a MultiThreadedExecutor, so a plan
+request can wait for the inputs of its stamp while they arrive.
+"""
+from __future__ import annotations
+
+import math
+import threading
+import time
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PoseArray, PoseStamped
+from nav_msgs.msg import Path as PathMsg
+from nav_msgs.srv import GetPlan
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from sensor_msgs.msg import PointCloud2
+from std_msgs.msg import Float64, String
+from std_srvs.srv import Trigger
+from visualization_msgs.msg import MarkerArray
+
+from avplug_msgs_py import names, plan_msgs, voxel_grid
+from avplug_msgs_py.errors import MessageDecodeError
+from avplug_msgs_py.point_cloud2 import cloud_to_xyz
+from avplug_msgs_py.pose import matrix_to_pose_stamped
+from avplug_msgs_py.qos import LATCHED_QOS, qos_for_topic
+from avplug_msgs_py.stamps import ns_to_stamp, stamp_to_ns
+from avplug_msgs_py.status import json_to_string_msg
+from avplug_nodes.core.grid_search import GridSearchPlanner
+from avplug_nodes.core.occupancy_map import OccupancyMap
+from avplug_nodes.core.sphere import SCENE_SPHERES, View, ViewSphere
+from avplug_nodes.core.view_planner import AvplugParams, AvplugPlanner
+
+DEFAULT_MESH = Path(__file__).resolve().parent / 'models' / 'a19_bulb.stl'
+POLICIES = ('avplug', 'gridsearch')
+
+
+def decode_voxel_map(msg) -> OccupancyMap:
+    """The mapper's wire map -> OccupancyMap (MessageDecodeError on a malformed message)."""
+    grid = voxel_grid.cloud_to_voxel_grid(msg)
+    if grid.frame_id != names.WORLD_FRAME:
+        raise MessageDecodeError(f'voxel map header.frame_id: expected {names.WORLD_FRAME!r}, got {grid.frame_id!r}')
+    return OccupancyMap.from_states(grid.states, grid.origin_m, grid.resolution_m)
+
+
+class ViewPlannerNode(Node):
+    """Thin shell over AvplugPlanner / GridSearchPlanner (module docstring)."""
+
+    def __init__(self):
+        super().__init__('view_planner')
+        d = AvplugParams()
+        self.declare_parameter('policy', 'avplug')
+        self.declare_parameter('scene', 'tabletop')
+        for name in ('sphere_radius_m', 'theta_min_deg', 'theta_max_deg', 'phi_min_deg', 'phi_max_deg'):
+            self.declare_parameter(name, math.nan)
+        self.declare_parameter('alpha', d.alpha)
+        self.declare_parameter('num_candidate_locations', d.num_candidate_locations)
+        self.declare_parameter('num_outward_directions', d.num_outward_directions)
+        self.declare_parameter('num_cone_rays', d.num_cone_rays)
+        self.declare_parameter('fov_cone_half_angle_deg', d.fov_cone_half_angle_deg)
+        self.declare_parameter('partial_distance_threshold_m', d.partial_distance_threshold_m)
+        self.declare_parameter('occlusion_aware_gain', d.occlusion_aware_gain)
+        self.declare_parameter('max_candidate_views', d.max_candidate_views)
+        self.declare_parameter('max_ranked_views', d.max_ranked_views)
+        self.declare_parameter('grid_step_deg', 5.0)
+        self.declare_parameter('target_mesh_path', '')
+        self.declare_parameter('seed', 0)
+        self.declare_parameter('wait_timeout_s', 10.0)
+
+        gp = self.get_parameter
+        self.policy = str(gp('policy').value)
+        if self.policy not in POLICIES:
+            raise ValueError(f"parameter policy: expected one of {POLICIES}, got {self.policy!r}")
+        self.sphere = self._sphere_from_parameters()
+        self.seed = int(gp('seed').value)
+        self.wait_timeout_s = float(gp('wait_timeout_s').value)
+        if self.policy == 'avplug':
+            params = AvplugParams(
+                alpha=float(gp('alpha').value),
+                num_candidate_locations=int(gp('num_candidate_locations').value),
+                num_outward_directions=int(gp('num_outward_directions').value),
+                num_cone_rays=int(gp('num_cone_rays').value),
+                fov_cone_half_angle_deg=float(gp('fov_cone_half_angle_deg').value),
+                partial_distance_threshold_m=float(gp('partial_distance_threshold_m').value),
+                occlusion_aware_gain=bool(gp('occlusion_aware_gain').value),
+                max_candidate_views=int(gp('max_candidate_views').value),
+                max_ranked_views=int(gp('max_ranked_views').value))
+            if not 0.0 <= params.alpha <= 1.0:
+                raise ValueError(f'parameter alpha: expected 0 <= alpha <= 1, got {params.alpha}')
+            self.planner = AvplugPlanner(self.sphere, self._load_mesh(str(gp('target_mesh_path').value)), params)
+        else:
+            self.planner = GridSearchPlanner(self.sphere, float(gp('grid_step_deg').value))
+
+        self._cond = threading.Condition()
+        self._map: Optional[OccupancyMap] = None
+        self._map_stamp_ns: Optional[int] = None
+        self._points: Optional[np.ndarray] = None
+        self._points_stamp_ns: Optional[int] = None
+        self._pending_reset = True  # the first request's start is the initial view
+        self._rng = np.random.default_rng(self.seed)
+
+        inputs = MutuallyExclusiveCallbackGroup()
+        services = MutuallyExclusiveCallbackGroup()
+        self.create_subscription(voxel_grid.MESSAGE_TYPE, names.VOXEL_MAP_TOPIC, self._on_map,
+                                 qos_for_topic(names.VOXEL_MAP_TOPIC), callback_group=inputs)
+        self.create_subscription(PointCloud2, names.TARGET_POINTS_TOPIC, self._on_points,
+                                 qos_for_topic(names.TARGET_POINTS_TOPIC), callback_group=inputs)
+        self.create_service(GetPlan, names.PLAN_VIEW_SERVICE, self._on_plan, callback_group=services)
+        self.create_service(Trigger, names.PLANNER_RESET_SERVICE, self._on_reset, callback_group=services)
+        self.chosen_pub = self.create_publisher(PoseStamped, names.CHOSEN_VIEW_TOPIC,
+                                                qos_for_topic(names.CHOSEN_VIEW_TOPIC))
+        self.candidates_pub = self.create_publisher(PoseArray, names.CANDIDATE_VIEWS_TOPIC,
+                                                    qos_for_topic(names.CANDIDATE_VIEWS_TOPIC))
+        self.gains_pub = self.create_publisher(MarkerArray, names.CANDIDATE_GAINS_TOPIC,
+                                               qos_for_topic(names.CANDIDATE_GAINS_TOPIC))
+        self.time_pub = self.create_publisher(Float64, names.PLAN_TIME_TOPIC, qos_for_topic(names.PLAN_TIME_TOPIC))
+        self.status_pub = self.create_publisher(String, names.PLANNER_STATUS_TOPIC, LATCHED_QOS)
+        self.get_logger().info(
+            f'view_planner ready: policy={self.policy} sphere={self.sphere.name} r={self.sphere.radius_m:.3f} m '
+            f'theta=[{self.sphere.theta_min_deg:g}, {self.sphere.theta_max_deg:g}] deg '
+            f'phi=[{self.sphere.phi_min_deg:g}, {self.sphere.phi_max_deg:g}] deg')
+
+    # ------------------------------------------------------------------------------------------------ setup
+    def _sphere_from_parameters(self) -> ViewSphere:
+        scene = str(self.get_parameter('scene').value)
+        if scene not in SCENE_SPHERES:
+            raise ValueError(f'parameter scene: expected one of {sorted(SCENE_SPHERES)}, got {scene!r}')
+        base = SCENE_SPHERES[scene]
+        vals = {}
+        for name, field in (('sphere_radius_m', 'radius_m'), ('theta_min_deg', 'theta_min_deg'),
+                            ('theta_max_deg', 'theta_max_deg'), ('phi_min_deg', 'phi_min_deg'),
+                            ('phi_max_deg', 'phi_max_deg')):
+            v = float(self.get_parameter(name).value)
+            vals[field] = getattr(base, field) if math.isnan(v) else v
+        if vals['radius_m'] <= 0 or vals['theta_min_deg'] > vals['theta_max_deg'] \
+                or vals['phi_min_deg'] > vals['phi_max_deg']:
+            raise ValueError(f'sphere parameters: need radius > 0 and min <= max limits, got {vals}')
+        custom = any(vals[f] != getattr(base, f) for f in vals)
+        return ViewSphere(scene + ('_custom' if custom else ''), vals['radius_m'], vals['theta_min_deg'],
+                          vals['theta_max_deg'], vals['phi_min_deg'], vals['phi_max_deg'],
+                          base.worksurface_half_extent_m)
+
+    def _load_mesh(self, path_text: str):
+        import trimesh
+
+        path = Path(path_text) if path_text else DEFAULT_MESH
+        if not path.is_file():
+            raise FileNotFoundError(f'parameter target_mesh_path: target mesh {str(path)!r} not found')
+        return trimesh.load(str(path), force='mesh')
+
+    # ----------------------------------------------------------------------------------------------- inputs
+    def _on_map(self, msg) -> None:
+        try:
+            occ = decode_voxel_map(msg)
+            stamp = stamp_to_ns(msg.header.stamp)
+        except (MessageDecodeError, ValueError) as exc:
+            self.get_logger().warning(f'dropped a malformed map on {names.VOXEL_MAP_TOPIC}: {exc}')
+            return
+        with self._cond:
+            self._map, self._map_stamp_ns = occ, stamp
+            self._cond.notify_all()
+
+    def _on_points(self, msg: PointCloud2) -> None:
+        try:
+            if msg.header.frame_id != names.WORLD_FRAME:
+                raise MessageDecodeError(f'PointCloud2.header.frame_id: expected {names.WORLD_FRAME!r}, '
+                                         f'got {msg.header.frame_id!r}')
+            pts = np.array(cloud_to_xyz(msg, remove_nans=True), dtype=np.float64)
+            stamp = stamp_to_ns(msg.header.stamp)
+        except MessageDecodeError as exc:
+            self.get_logger().warning(f'dropped malformed target points on {names.TARGET_POINTS_TOPIC}: {exc}')
+            return
+        with self._cond:
+            self._points, self._points_stamp_ns = pts, stamp
+            self._cond.notify_all()
+
+    # ---------------------------------------------------------------------------------------------- services
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        self._pending_reset = True
+        response.success = True
+        response.message = 'planner reset: the next plan request starts a new episode'
+        return response
+
+    def _inputs_ready(self, stamp_ns: int) -> bool:
+        if self.policy == 'gridsearch':
+            return True  # GridSearch does not look at the map
+        return (self._map is not None and self._points is not None
+                and self._map_stamp_ns >= stamp_ns and self._points_stamp_ns >= stamp_ns)
+
+    def _on_plan(self, request: GetPlan.Request, response: GetPlan.Response) -> GetPlan.Response:
+        response.plan = PathMsg()
+        response.plan.header.frame_id = names.WORLD_FRAME
+        try:
+            T, stamp_ns = plan_msgs.parse_plan_request(request)
+            current = View.from_pose(T)
+        except (MessageDecodeError, ValueError) as exc:
+            self.get_logger().warning(f'plan request rejected, empty plan: {exc}')
+            self._publish_status(plan_msgs.plan_status('error', self.policy, 0, reason=str(exc)))
+            return response
+        with self._cond:
+            ready = self._cond.wait_for(lambda: self._inputs_ready(stamp_ns), timeout=self.wait_timeout_s)
+            occ, points = self._map, self._points
+            planned_stamp = max(self._map_stamp_ns or 0, stamp_ns)
+        response.plan.header.stamp = ns_to_stamp(int(stamp_ns))
+        if not ready:
+            reason = (f'no map / target points with stamp >= {stamp_ns} ns within {self.wait_timeout_s:.1f} s '
+                      f'(latest map: {self._map_stamp_ns}, latest target points: {self._points_stamp_ns})')
+            self.get_logger().warning(f'empty plan: {reason}')
+            self._publish_status(plan_msgs.plan_status('timeout', self.policy, stamp_ns, reason=reason))
+            return response
+        if self._pending_reset:
+            self.planner.reset(current)
+            self._rng = np.random.default_rng(self.seed)
+            self._pending_reset = False
+        t0 = time.perf_counter()
+        try:
+            plan = self.planner.plan(occ, points if points is not None else np.zeros((0, 3)), current, self._rng)
+        except Exception as exc:  # a planner bug must not take the node down; say what happened
+            self.get_logger().error(f'planner failed, empty plan: {type(exc).__name__}: {exc}')
+            self._publish_status(plan_msgs.plan_status('error', self.policy, stamp_ns, reason=str(exc)))
+            return response
+        plan_ms = 1e3 * (time.perf_counter() - t0)
+        response.plan = plan_msgs.views_to_path(plan.views, planned_stamp)
+        self._publish_plan(plan, planned_stamp, plan_ms)
+        return response
+
+    # -------------------------------------------------------------------------------------------- publishing
+    def _publish_status(self, status: dict) -> None:
+        self.status_pub.publish(json_to_string_msg(status))
+
+    def _publish_plan(self, plan, stamp_ns: int, plan_ms: float) -> None:
+        if plan.views:
+            self.chosen_pub.publish(matrix_to_pose_stamped(plan.views[0].pose(), names.WORLD_FRAME, stamp_ns))
+        P = plan.info.get('candidate_positions')
+        C = plan.info.get('candidate_look_at')
+        G = plan.info.get('candidate_gains')
+        if P is None:  # GridSearch: the chosen view is the only candidate
+            P = np.array([v.p for v in plan.views]).reshape(-1, 3)
+            C = np.array([v.c for v in plan.views]).reshape(-1, 3)
+            G = np.zeros(len(P))
+        cand_views = [View.from_arrays(p, c) for p, c in zip(P, C)]
+        self.candidates_pub.publish(plan_msgs.views_to_pose_array(cand_views, stamp_ns))
+        self.gains_pub.publish(plan_msgs.gains_to_marker_array(P, C, G, stamp_ns))
+        self.time_pub.publish(plan_msgs.plan_time_msg(plan_ms))
+        self._publish_status(plan_msgs.plan_status(plan.status, self.policy, stamp_ns, plan.gains, plan.scores,
+                                                   plan.timings_ms, plan_ms, info=plan.info))
+        self.get_logger().info(f'plan {plan.status}: {len(plan.views)} views, {plan_ms:.1f} ms, stamp {stamp_ns}')
+
+
+def main(args=None) -> int:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = ViewPlannerNode()
+        executor = MultiThreadedExecutor(num_threads=3)
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ValueError, FileNotFoundError) as exc:
+        if node is None:
+            print(f'view_planner: {exc}', flush=True)
+            rclpy.try_shutdown()
+            return 2
+        raise
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

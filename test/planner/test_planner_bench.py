@@ -1,0 +1,23 @@
+"""`avplug-bench plan` runs end to end and ends with its JSON line; bad arguments exit non-zero with a reason."""
+from __future__ import annotations
+
+import json
+
+from sim_bridge.bench import cli
+
+
+def test_planner_bench_synthetic_last_line_is_the_json_summary(capsys):
+    rc = cli.main(['plan', '--synthetic', '--seeds', '1', '--repeats', '1'])
+    out = capsys.readouterr().out.strip().splitlines()
+    assert rc == 0
+    summary = json.loads(out[-1])
+    assert summary['resolution_m'] == 0.01 and summary['source'] == 'synthetic'
+    assert summary['plan_ms_median'] > 0 and summary['plans'] == 4  # 2 maps x (observed, hidden) x 1 repeat
+    assert set(summary['stages_ms']) == {'slice', 'candidates', 'outward_rays', 'gain', 'rank', 'total'}
+    assert any(line.startswith('per-stage medians') for line in out)
+
+
+def test_planner_bench_rejects_bad_arguments(capsys):
+    assert cli.main(['plan', '--repeats', '0']) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and '--repeats' in err[0]
