@@ -9,7 +9,8 @@ STAMP="$VENV/.avplug-stamp"
 
 # system packages: open3d's wheel links libusb-1.0
 missing=()
-if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then missing+=(libusb-1.0-0); fi
+# no grep -q: with pipefail, grep's early exit would SIGPIPE ldconfig and read as 'missing'
+if ! ldconfig -p 2>/dev/null | grep 'libusb-1.0.so.0' >/dev/null; then missing+=(libusb-1.0-0); fi
 if [ ${#missing[@]} -gt 0 ]; then
   if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
     echo "bootstrap: installing system packages: ${missing[*]}" >&2
