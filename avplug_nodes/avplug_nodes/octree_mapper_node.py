@@ -1,0 +1,248 @@
+"""octree_mapper: the 3-state occupancy map of the workspace, fed by the wrist camera (a thin shell over the core).
+
+Subscribes POINTS_TOPIC (sensor_msgs/PointCloud2, float32 x/y/z in the camera optical frame or in ``world``) and
+CAMERA_POSE_TOPIC (geometry_msgs/PoseStamped in ``world``), pairs each cloud with the pose of the nearest stamp within
+``pose_tolerance_s`` (a cloud waits at most ``pose_wait_s`` for its pose; at most ``max_pending_clouds`` wait),
+transforms it to ``world`` and inserts it (``avplug_nodes.core.occupancy_map`` or, with ``backend:=octomap``,
+``avplug_nodes.core.octomap_map``). A cloud whose stamp was already inserted is skipped (sim_bridge's idle-rate
+republication keeps the stamp), also after a reset, so the map depends only on distinct frames.
+
+After every insertion, each stamped with the cloud's stamp: SUPPORT_PLANE_TOPIC (nav_msgs/OccupancyGrid, the voxel
+layer containing z = 0: -1 unknown, 0 free, 100 occupied; origin = outer corner of cell (0, 0) at the layer's centre
+z), OCCUPIED_VOXELS_TOPIC (PointCloud2 of occupied voxel centres, world) and VOXEL_MAP_TOPIC (the full map,
+``avplug_msgs_py.voxel_grid``), all LATCHED_QOS. A reset republishes the (empty) maps with the stamp of the last
+inserted cloud, so a planner waiting for a newer frame keeps waiting.
+
+Services: MAP_RESET_SERVICE (std_srvs/Trigger), GET_SUPPORT_PLANE_SERVICE (nav_msgs/GetMap, the current slice).
+Bad input (no x/y/z float32 fields, unexpected frame, no pose within the tolerance, a malformed pose) is dropped with
+one warning naming the problem; NaN/inf points are dropped; an empty cloud is a no-op.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from collections import OrderedDict, deque
+from typing import Optional
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import OccupancyGrid
+from nav_msgs.srv import GetMap
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from sensor_msgs.msg import PointCloud2
+from std_srvs.srv import Trigger
+
+from avplug_msgs_py import names, voxel_grid
+from avplug_msgs_py.camera_model import transform_points
+from avplug_msgs_py.errors import MessageDecodeError
+from avplug_msgs_py.occupancy_grid import array_to_occupancy_grid, states_to_grid_values
+from avplug_msgs_py.point_cloud2 import cloud_to_xyz, xyz_to_cloud
+from avplug_msgs_py.pose import pose_stamped_to_matrix
+from avplug_msgs_py.qos import LATCHED_QOS, SENSOR_DATA_QOS
+from avplug_msgs_py.stamps import stamp_to_ns
+
+BACKENDS = ('dense', 'octomap')
+_POSE_BUFFER = 256  # poses kept for pairing (~17 s of a 15 Hz camera)
+_SEEN_STAMPS = 4096  # inserted stamps remembered for the duplicate check
+
+
+def make_map(backend: str, **kwargs):
+    """The occupancy map of ``backend`` ('dense' | 'octomap') with the core constructor's keywords."""
+    if backend == 'dense':
+        from avplug_nodes.core.occupancy_map import OccupancyMap
+        return OccupancyMap(**kwargs)
+    if backend == 'octomap':
+        from avplug_nodes.core.octomap_map import OctomapOccupancyMap
+        return OctomapOccupancyMap(**kwargs)
+    raise ValueError(f"parameter backend: expected one of {', '.join(BACKENDS)}, got {backend!r}")
+
+
+class OctreeMapper(Node):
+    """The mapper node (see the module docstring)."""
+
+    def __init__(self) -> None:
+        super().__init__('octree_mapper')
+        p = self.declare_parameter
+        self.backend = str(p('backend', 'dense').value)
+        resolution_m = float(p('resolution_m', 0.01).value)
+        bounds_min_m = [float(v) for v in p('bounds_min_m', [-0.3, -0.3, -0.03]).value]
+        bounds_max_m = [float(v) for v in p('bounds_max_m', [0.3, 0.3, 0.6]).value]
+        kwargs = dict(bounds_min_m=bounds_min_m, bounds_max_m=bounds_max_m, resolution_m=resolution_m,
+                      max_range_m=float(p('max_range_m', 2.0).value), prob_hit=float(p('prob_hit', 0.7).value),
+                      prob_miss=float(p('prob_miss', 0.4).value), clamp_min=float(p('clamp_min', 0.12).value),
+                      clamp_max=float(p('clamp_max', 0.97).value),
+                      occupancy_threshold=float(p('occupancy_threshold', 0.5).value))
+        self.pose_tolerance_s = float(p('pose_tolerance_s', 0.01).value)
+        self.pose_wait_s = float(p('pose_wait_s', 1.0).value)
+        self.max_pending = int(p('max_pending_clouds', 4).value)
+        if not (self.pose_tolerance_s >= 0 and self.pose_wait_s >= 0 and self.max_pending >= 1):
+            raise ValueError('parameters pose_tolerance_s, pose_wait_s must be >= 0 and max_pending_clouds >= 1')
+        self.map = make_map(self.backend, **kwargs)
+        self._warm_up(kwargs)
+
+        self._poses: deque = deque(maxlen=_POSE_BUFFER)  # (stamp_ns, T_world_camera)
+        self._pending: deque = deque()  # (stamp_ns, points (N,3) float32, frame_id, arrival monotonic s)
+        self._inserted: OrderedDict = OrderedDict()  # stamp_ns -> None, oldest first
+        self._last_stamp_ns = 0
+        self.insert_count = 0
+
+        self.slice_pub = self.create_publisher(OccupancyGrid, names.SUPPORT_PLANE_TOPIC, LATCHED_QOS)
+        self.occupied_pub = self.create_publisher(PointCloud2, names.OCCUPIED_VOXELS_TOPIC, LATCHED_QOS)
+        self.voxels_pub = self.create_publisher(voxel_grid.MESSAGE_TYPE, names.VOXEL_MAP_TOPIC, LATCHED_QOS)
+        self.create_subscription(PointCloud2, names.POINTS_TOPIC, self._on_cloud, SENSOR_DATA_QOS)
+        self.create_subscription(PoseStamped, names.CAMERA_POSE_TOPIC, self._on_pose, SENSOR_DATA_QOS)
+        self.create_service(Trigger, names.MAP_RESET_SERVICE, self._on_reset)
+        self.create_service(GetMap, names.GET_SUPPORT_PLANE_SERVICE, self._on_get_map)
+        self.create_timer(0.05, self._expire_pending)
+        shape = 'x'.join(str(s) for s in self.map.shape)
+        self.get_logger().info(f'octree_mapper ready: backend {self.backend}, {shape} voxels at '
+                               f'{resolution_m * 100:.1f} cm, {self.map.memory_bytes / 1e6:.2f} MB')
+
+    def _warm_up(self, kwargs: dict) -> None:
+        """Load (or compile) the numba kernels now, on a throwaway map, so the first frame is not delayed."""
+        t0 = time.perf_counter()
+        scratch = make_map(self.backend, **kwargs)
+        centre = 0.5 * (np.asarray(kwargs['bounds_min_m']) + np.asarray(kwargs['bounds_max_m']))
+        scratch.insert_scan(np.array([centre], dtype=np.float32), centre + [0.0, 0.0, 0.05])
+        scratch.support_plane_slice()
+        scratch.occupied_centers()
+        self.get_logger().debug(f'map kernels warm in {1e3 * (time.perf_counter() - t0):.0f} ms')
+
+    # ------------------------------------------------------------------------------------------------ inputs
+    def _on_pose(self, msg: PoseStamped) -> None:
+        try:
+            T = pose_stamped_to_matrix(msg, expected_frame=names.WORLD_FRAME)
+            stamp = stamp_to_ns(msg.header.stamp)
+        except MessageDecodeError as exc:
+            self.get_logger().warning(f'dropped camera pose on {names.CAMERA_POSE_TOPIC}: {exc}')
+            return
+        self._poses.append((stamp, T))
+        self._flush_pending()
+
+    def _on_cloud(self, msg: PointCloud2) -> None:
+        try:
+            stamp = stamp_to_ns(msg.header.stamp)
+        except MessageDecodeError as exc:
+            self.get_logger().warning(f'dropped cloud on {names.POINTS_TOPIC}: {exc}')
+            return
+        if stamp in self._inserted or any(s == stamp for s, *_ in self._pending):
+            return  # idle-rate republication of a frame already inserted (or waiting for its pose)
+        frame = msg.header.frame_id
+        if frame not in (names.CAMERA_OPTICAL_FRAME, names.WORLD_FRAME):
+            self.get_logger().warning(
+                f'dropped cloud {stamp} on {names.POINTS_TOPIC}: frame_id {frame!r} is neither '
+                f'{names.CAMERA_OPTICAL_FRAME!r} nor {names.WORLD_FRAME!r}')
+            return
+        try:
+            points = cloud_to_xyz(msg, remove_nans=True)
+        except MessageDecodeError as exc:
+            self.get_logger().warning(f'dropped cloud {stamp} on {names.POINTS_TOPIC}: {exc}')
+            return
+        if points.shape[0] == 0:
+            self._remember(stamp)
+            self.get_logger().debug(f'cloud {stamp} has no finite points: nothing to insert')
+            return
+        if len(self._pending) >= self.max_pending:
+            old = self._pending.popleft()
+            self.get_logger().warning(f'dropped cloud {old[0]}: {self.max_pending} clouds already waiting for '
+                                      f'their camera pose on {names.CAMERA_POSE_TOPIC}')
+        self._pending.append((stamp, points, frame, time.monotonic()))
+        self._flush_pending()
+
+    def _find_pose(self, stamp: int) -> Optional[np.ndarray]:
+        best, best_dt = None, None
+        for s, T in self._poses:
+            dt = abs(s - stamp)
+            if best_dt is None or dt < best_dt:
+                best, best_dt = T, dt
+        if best_dt is not None and best_dt <= self.pose_tolerance_s * 1e9:
+            return best
+        return None
+
+    def _flush_pending(self) -> None:
+        keep = deque()
+        while self._pending:
+            item = self._pending.popleft()
+            T = self._find_pose(item[0])
+            if T is None:
+                keep.append(item)
+            else:
+                self._insert(item[0], item[1], item[2], T)
+        self._pending = keep
+
+    def _expire_pending(self) -> None:
+        now = time.monotonic()
+        while self._pending and now - self._pending[0][3] > self.pose_wait_s:
+            stamp = self._pending.popleft()[0]
+            nearest = min((abs(s - stamp) for s, _ in self._poses), default=None)
+            near = 'no pose received yet' if nearest is None else f'nearest pose {nearest / 1e9:.3f} s away'
+            self.get_logger().warning(
+                f'dropped cloud {stamp}: no camera pose on {names.CAMERA_POSE_TOPIC} within '
+                f'{self.pose_tolerance_s:g} s of its stamp after waiting {self.pose_wait_s:g} s ({near})')
+
+    # ------------------------------------------------------------------------------------------------ mapping
+    def _remember(self, stamp: int) -> None:
+        self._inserted[stamp] = None
+        while len(self._inserted) > _SEEN_STAMPS:
+            self._inserted.popitem(last=False)
+
+    def _insert(self, stamp: int, points: np.ndarray, frame: str, T_world_camera: np.ndarray) -> None:
+        t0 = time.perf_counter()
+        pts_world = points if frame == names.WORLD_FRAME else transform_points(T_world_camera, points)
+        self.map.insert_scan(pts_world, T_world_camera[:3, 3])
+        self._remember(stamp)
+        self._last_stamp_ns = stamp
+        self.insert_count += 1
+        t1 = time.perf_counter()
+        self._publish(stamp)
+        self.get_logger().info(f'inserted cloud {stamp}: {points.shape[0]} points, insert {1e3 * (t1 - t0):.1f} ms, '
+                               f'publish {1e3 * (time.perf_counter() - t1):.1f} ms')
+
+    def _slice_msg(self, stamp: int) -> OccupancyGrid:
+        sl = self.map.support_plane_slice()
+        return array_to_occupancy_grid(states_to_grid_values(sl.states), sl.resolution_m,
+                                       (sl.origin_xy[0], sl.origin_xy[1], sl.z_m), names.WORLD_FRAME, stamp)
+
+    def _publish(self, stamp: int) -> None:
+        self.slice_pub.publish(self._slice_msg(stamp))
+        self.occupied_pub.publish(xyz_to_cloud(self.map.occupied_centers(), names.WORLD_FRAME, stamp))
+        self.voxels_pub.publish(voxel_grid.voxel_grid_to_cloud(self.map.to_states(), self.map.origin_m,
+                                                               self.map.resolution_m, stamp, names.WORLD_FRAME))
+
+    # ------------------------------------------------------------------------------------------------ services
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        self.map.reset()
+        self._publish(self._last_stamp_ns)
+        response.success = True
+        response.message = f'map reset: every voxel unknown (last inserted stamp {self._last_stamp_ns})'
+        self.get_logger().info(response.message)
+        return response
+
+    def _on_get_map(self, request: GetMap.Request, response: GetMap.Response) -> GetMap.Response:
+        response.map = self._slice_msg(self._last_stamp_ns)
+        return response
+
+
+def main(args=None) -> int:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = OctreeMapper()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ValueError, ParameterException) as exc:  # bad parameters: one line, non-zero exit
+        print(f'octree_mapper: {exc}', file=sys.stderr)
+        return 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
