@@ -1,0 +1,301 @@
+"""The ``sim_bridge`` node: a ``SimWorld`` behind the CONTRACT camera topics and the sim commands of ``sim_msgs``.
+
+Publishes (every frame on all of them with ONE stamp): colour ``rgb8``, depth ``32FC1`` (metres, NaN = no return),
+camera info, the organized ``PointCloud2`` in the optical frame, the camera ``PoseStamped`` in ``world``,
+``/joint_states`` (Fetch joints, or the floating tool's view state), and the ground-truth mask on
+``SIM_TARGET_MASK_TOPIC``; the scene as a latched MarkerArray on ``SIM_SCENE_MARKERS_TOPIC``. A new frame (a new
+stamp) is captured after every completed motion; the last frame is re-published at ``idle_rate_hz`` KEEPING its stamp
+(the mapper and detector dedupe by stamp). Commands: ``/sim/move_camera``, ``/sim/execute_grasp``,
+``/sim/reset_scene`` — see ``avplug_msgs_py.sim_msgs``.
+
+Parameters: ``scene`` ('tabletop'), ``tier`` (1), ``seed`` (0), ``scene_file`` ('' = none), ``arm_mode``
+('floating' | 'fetch'), ``idle_rate_hz`` (1.0; 0 = off), ``depth_noise_std_m`` (0.0), ``initial_view`` ('sample':
+rejection sampling with the suction planner's ``is_graspable``; or 'theta_deg,phi_deg,cx_m,cy_m').
+"""
+from __future__ import annotations
+
+import sys
+from typing import Optional
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import Point
+from nav_msgs.srv import GetPlan
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
+from geometry_msgs.msg import PoseStamped
+from std_msgs.msg import ColorRGBA, String
+from std_srvs.srv import Trigger
+from visualization_msgs.msg import Marker, MarkerArray
+
+from avplug_msgs_py import names, sim_msgs
+from avplug_msgs_py.camera_info import intrinsics_to_camera_info
+from avplug_msgs_py.errors import MessageDecodeError
+from avplug_msgs_py.image import array_to_image
+from avplug_msgs_py.point_cloud2 import xyz_to_cloud
+from avplug_msgs_py.pose import matrix_to_pose_stamped
+from avplug_msgs_py.qos import LATCHED_QOS, SENSOR_DATA_QOS
+from avplug_msgs_py.stamps import ns_to_stamp
+from avplug_msgs_py.status import json_to_string_msg
+from avplug_nodes.core.sphere import View
+from avplug_nodes.core.types import RGBDFrame, SuctionGrasp
+from sim_bridge.world import SceneConfig, SimWorld
+
+INITIAL_VIEW_STREAM = 1  # the same random stream the in-process benchmark uses for the initial view
+STAND_IN_MIN_TARGET_PIXELS = 400
+
+
+def parse_initial_view(text: str, sphere) -> Optional[View]:
+    """'sample' -> None; 'theta_deg,phi_deg,cx_m,cy_m' -> that View on ``sphere``. ValueError otherwise."""
+    if text.strip().lower() == 'sample':
+        return None
+    parts = [p for p in text.replace(' ', '').split(',') if p]
+    if len(parts) != 4:
+        raise ValueError(f"initial_view must be 'sample' or 'theta_deg,phi_deg,cx_m,cy_m', got {text!r}")
+    theta, phi, cx, cy = (float(p) for p in parts)
+    return View.from_arrays(sphere.position(theta, phi), (cx, cy, 0.0))
+
+
+def graspability_check():
+    """The suction grasp planner's ``is_graspable`` (the seed's oracle), or — only while that module is missing —
+    a STAND-IN that calls a frame graspable when >= 400 target pixels are visible (marked in the log)."""
+    try:
+        from avplug_nodes.core.suction_grasp import SuctionGraspPlanner
+
+        return SuctionGraspPlanner().is_graspable, 'suction_grasp'
+    except ImportError:
+        def stand_in(frame: RGBDFrame) -> bool:  # STAND-IN, visibility only
+            return int(np.count_nonzero(frame.target_mask_gt)) >= STAND_IN_MIN_TARGET_PIXELS
+
+        return stand_in, 'visibility stand-in'
+
+
+def scene_markers(world: SimWorld, stamp) -> MarkerArray:
+    """One TRIANGLE_LIST marker per fixed body and object (ns 'sim_scene'), after a DELETEALL."""
+    arr = MarkerArray()
+    clear = Marker()
+    clear.action = Marker.DELETEALL
+    arr.markers.append(clear)
+    for i, (name, mesh, color, is_target) in enumerate(world.scene_meshes()):
+        m = Marker()
+        m.header.frame_id = names.WORLD_FRAME
+        m.header.stamp = stamp
+        m.ns = 'sim_scene'
+        m.id = i
+        m.type = Marker.TRIANGLE_LIST
+        m.action = Marker.ADD
+        m.pose.orientation.w = 1.0
+        m.scale.x = m.scale.y = m.scale.z = 1.0
+        m.color = ColorRGBA(r=color[0] / 255.0, g=color[1] / 255.0, b=color[2] / 255.0, a=1.0)
+        m.text = name
+        tri = np.asarray(mesh.vertices, dtype=np.float64)[np.asarray(mesh.faces).reshape(-1)]
+        m.points = [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in tri]
+        arr.markers.append(m)
+    return arr
+
+
+class SimBridge(Node):
+    """The simulator node; see the module docstring."""
+
+    def __init__(self) -> None:
+        super().__init__('sim_bridge')
+        p = self.declare_parameter
+        p('scene', 'tabletop')
+        p('tier', 1)
+        p('seed', 0)
+        p('scene_file', '')
+        p('arm_mode', 'floating')
+        p('depth_noise_std_m', 0.0)
+        p('initial_view', 'sample')
+        self.idle_rate_hz = float(p('idle_rate_hz', 1.0).value)
+        if not np.isfinite(self.idle_rate_hz) or self.idle_rate_hz < 0:
+            raise ValueError(f'parameter idle_rate_hz must be >= 0, got {self.idle_rate_hz}')
+
+        q = SENSOR_DATA_QOS
+        self.pub_color = self.create_publisher(Image, names.COLOR_IMAGE_TOPIC, q)
+        self.pub_depth = self.create_publisher(Image, names.DEPTH_IMAGE_TOPIC, q)
+        self.pub_info = self.create_publisher(CameraInfo, names.DEPTH_CAMERA_INFO_TOPIC, q)
+        self.pub_points = self.create_publisher(PointCloud2, names.POINTS_TOPIC, q)
+        self.pub_pose = self.create_publisher(PoseStamped, names.CAMERA_POSE_TOPIC, q)
+        self.pub_joints = self.create_publisher(JointState, names.JOINT_STATES_TOPIC, q)
+        self.pub_mask = self.create_publisher(Image, names.SIM_TARGET_MASK_TOPIC, q)
+        self.pub_markers = self.create_publisher(MarkerArray, names.SIM_SCENE_MARKERS_TOPIC, LATCHED_QOS)
+        self.pub_grasp = self.create_publisher(String, names.SIM_GRASP_RESULT_TOPIC, LATCHED_QOS)
+        self.pub_status = self.create_publisher(String, names.SIM_STATUS_TOPIC, LATCHED_QOS)
+
+        self.world: Optional[SimWorld] = None
+        self._last_msgs: Optional[list] = None
+        self._last_stamp_ns = 0
+        self._is_graspable, self._graspable_source = graspability_check()
+        if self._graspable_source != 'suction_grasp':
+            self.get_logger().warning('avplug_nodes.core.suction_grasp missing: initial views use the '
+                                      'visibility STAND-IN for is_graspable')
+        self._rebuild()
+
+        self.create_service(GetPlan, names.SIM_MOVE_CAMERA_SERVICE, self._on_move)
+        self.create_service(GetPlan, names.SIM_EXECUTE_GRASP_SERVICE, self._on_grasp)
+        self.create_service(Trigger, names.SIM_RESET_SCENE_SERVICE, self._on_reset)
+        if self.idle_rate_hz > 0:
+            self.create_timer(1.0 / self.idle_rate_hz, self._republish)
+        self.get_logger().info(f'sim_bridge ready: {self._describe()}')
+
+    # --- scene ---------------------------------------------------------------------------------------------------
+    def _config(self) -> SceneConfig:
+        g = lambda name: self.get_parameter(name).value  # noqa: E731
+        return SceneConfig(scene=str(g('scene')), tier=int(g('tier')), seed=int(g('seed')),
+                           scene_file=str(g('scene_file')) or None, arm_mode=str(g('arm_mode')),
+                           depth_noise_std_m=float(g('depth_noise_std_m')))
+
+    def _describe(self) -> str:
+        c = self.world.config
+        theta, phi = self.world.current_view.angles_deg()
+        return (f'scene={self.world.scene.scene_kind} tier={c.tier} seed={c.seed} arm_mode={c.arm_mode} '
+                f'view theta={theta:.1f} phi={phi:.1f} stamp={self._last_stamp_ns}')
+
+    def _rebuild(self) -> View:
+        """Build the world from the parameters, choose the initial view, move there and publish (ValueError when
+        the parameters are bad, RuntimeError when no initial view is found)."""
+        cfg = self._config()
+        if self.world is None:
+            self.world = SimWorld(cfg)
+        else:
+            self.world.reset(cfg)
+        view = parse_initial_view(str(self.get_parameter('initial_view').value), self.world.sphere)
+        if view is None:
+            from sim_bridge.inprocess import derived_rng
+
+            view = self.world.sample_initial_view(self._is_graspable, derived_rng(cfg.seed, INITIAL_VIEW_STREAM))
+        res = self.world.move_to(view)
+        if not res.ok:
+            raise RuntimeError(f'initial view refused: {res.reason}')
+        self.pub_markers.publish(scene_markers(self.world, ns_to_stamp(self._next_stamp_ns(advance=False))))
+        self._capture_and_publish()
+        return view
+
+    # --- frames --------------------------------------------------------------------------------------------------
+    def _next_stamp_ns(self, advance: bool = True) -> int:
+        now = int(self.get_clock().now().nanoseconds)
+        stamp = max(now, self._last_stamp_ns + 1)
+        if advance:
+            self._last_stamp_ns = stamp
+        return stamp
+
+    def _capture_and_publish(self) -> int:
+        frame = self.world.render()
+        stamp_ns = self._next_stamp_ns()
+        st = ns_to_stamp(stamp_ns)
+        of = names.CAMERA_OPTICAL_FRAME
+        intr = frame.intrinsics
+        joint_names, q = self.world.joint_state()
+        js = JointState()
+        js.header.stamp = st
+        js.header.frame_id = names.BASE_FRAME
+        js.name = list(joint_names)
+        js.position = [float(v) for v in q]
+        msgs = [
+            (self.pub_color, array_to_image(frame.rgb, 'rgb8', of, st)),
+            (self.pub_depth, array_to_image(frame.depth_m, '32FC1', of, st)),
+            (self.pub_info, intrinsics_to_camera_info(intr, of, st)),
+            (self.pub_points, xyz_to_cloud(intr.deproject(frame.depth_m), of, st)),
+            (self.pub_mask, array_to_image(frame.target_mask_gt, 'mono8', of, st)),
+            (self.pub_joints, js),
+            # the pose last: a subscriber that has the pose of a stamp has had the chance to get its images
+            (self.pub_pose, matrix_to_pose_stamped(frame.T_world_camera, names.WORLD_FRAME, st)),
+        ]
+        self._last_msgs = msgs
+        for pub, msg in msgs:
+            pub.publish(msg)
+        return stamp_ns
+
+    def _republish(self) -> None:
+        """Idle re-publication of the last frame with its ORIGINAL stamp."""
+        if self._last_msgs is not None:
+            for pub, msg in self._last_msgs:
+                pub.publish(msg)
+
+    def _status(self, event: str, **fields) -> None:
+        self.pub_status.publish(json_to_string_msg({'event': event, 'stamp_ns': self._last_stamp_ns, **fields}))
+
+    # --- services ------------------------------------------------------------------------------------------------
+    def _on_move(self, req: GetPlan.Request, resp: GetPlan.Response) -> GetPlan.Response:
+        try:
+            T_goal = sim_msgs.decode_move_request(req)
+            view = View.from_pose(T_goal)
+        except (MessageDecodeError, ValueError) as exc:
+            reason = f'malformed goal: {exc}'
+            self.get_logger().warning(f'{names.SIM_MOVE_CAMERA_SERVICE}: refused, {reason}')
+            self._status('refused', reason=reason)
+            return sim_msgs.encode_move_response(False, reason=reason)
+        T_start = self.world.current_view.pose()
+        res = self.world.move_to(view)
+        if not res.ok:
+            self.get_logger().warning(f'{names.SIM_MOVE_CAMERA_SERVICE}: refused, {res.reason}')
+            self._status('refused', reason=res.reason)
+            return sim_msgs.encode_move_response(False, reason=res.reason)
+        stamp_ns = self._capture_and_publish()
+        self._status('moved', reason='', view={'position': list(view.position), 'look_at': list(view.look_at)})
+        return sim_msgs.encode_move_response(True, stamp_ns, T_start, view.pose())
+
+    def _on_grasp(self, req: GetPlan.Request, resp: GetPlan.Response) -> GetPlan.Response:
+        try:
+            contact, approach = sim_msgs.decode_grasp_pose(req.goal)
+        except MessageDecodeError as exc:
+            reason = f'malformed grasp pose: {exc}'
+            self.get_logger().warning(f'{names.SIM_EXECUTE_GRASP_SERVICE}: refused, {reason}')
+            self._status('refused', reason=reason)
+            return sim_msgs.encode_trajectory_response([], reason=reason)
+        result = self.world.execute_grasp(SuctionGrasp(contact, approach, quality=float('nan')))
+        out = result.to_dict()
+        out['stamp_ns'] = self._last_stamp_ns
+        self.pub_grasp.publish(sim_msgs.grasp_result_to_msg(out))
+        self._status('grasp', reason=result.reason, success=result.success)
+        self.get_logger().info(f'grasp: success={result.success} ({result.reason}), lift '
+                               f'{result.target_lift_m:.3f} m, disturbed {result.disturbed}')
+        self.pub_markers.publish(scene_markers(self.world, ns_to_stamp(self._last_stamp_ns)))
+        return sim_msgs.encode_trajectory_response(result.trajectory, self._last_stamp_ns, reason=result.reason)
+
+    def _on_reset(self, req: Trigger.Request, resp: Trigger.Response) -> Trigger.Response:
+        try:
+            view = self._rebuild()
+        except (ValueError, RuntimeError, KeyError) as exc:
+            resp.success = False
+            resp.message = f'reset failed: {exc}'
+            self.get_logger().warning(f'{names.SIM_RESET_SCENE_SERVICE}: {resp.message}')
+            return resp
+        c = self.world.config
+        info = {'scene': self.world.scene.scene_kind, 'tier': c.tier, 'seed': c.seed, 'stamp_ns': self._last_stamp_ns,
+                'initial_view': {'position': list(view.position), 'look_at': list(view.look_at)}}
+        self._status('reset', reason='', **info)
+        self.get_logger().info(f'scene reset: {self._describe()}')
+        resp.success = True
+        resp.message = json_to_string_msg(info).data
+        return resp
+
+    def destroy_node(self) -> None:
+        if self.world is not None:
+            self.world.close()
+        super().destroy_node()
+
+
+def main(args=None) -> None:
+    rclpy.init(args=args)  # Jazzy: returns None, no `with` form
+    node = None
+    code = 0
+    try:
+        node = SimBridge()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ValueError, RuntimeError) as exc:  # bad parameters / no initial view
+        print(f'sim_bridge: {exc}', file=sys.stderr)
+        code = 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    sys.exit(code)
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,325 @@
+"""The seed's simulated scenes (§4): a worksurface with N = 10 objects plus the target, settled in pybullet.
+
+World frame: origin at the worksurface centre, z up, worksurface at z = 0, the 0.4 m x 0.4 m worksurface is
+|x|, |y| <= 0.2 m. Static bodies:
+
+* ``tabletop``: a 0.6 m x 0.6 m table slab (top at z = 0) under the worksurface.
+* ``counter`` / ``physical_counter``: a counter slab (x in [-0.5, 0.3] m, y in [-0.7, 0.7] m), a back wall at
+  x <= -0.3 m, and a wall cabinet above it: a box x in [-0.5, 0.1] m, y in [-0.7, 0.7] m, z in [0.5, 0.85] m. The
+  cabinet blocks top-down views (a camera at theta = 0 on the 0.6 m sphere is inside it) and the tool; the counter's
+  part of V (theta >= 55 deg) keeps the camera below its underside.
+
+Composition (seed §4): tier 1 = 2 flashlights, 2 spray bottles, 5 spiral bulbs; tier 2 = the flashlights replaced by
+2 fire extinguishers; tier 3 = 2 extinguishers, 2 flashlights, 2 spray bottles, 3 spiral bulbs; plus the target.
+
+Placement: object centres uniform in the worksurface (``numpy.random.default_rng(seed)``), yaw uniform, each object
+upright in its canonical stable pose, rejected and redrawn while its footprint circle (plus a 3 mm gap) overlaps an
+already placed one, so nothing interpenetrates. pybullet (DIRECT mode, fixed 1/240 s step, deterministic overlapping
+pairs, fixed solver iterations) then settles the scene until every object is at rest. Same config -> the same poses,
+bit for bit.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Optional, Sequence
+
+import numpy as np
+import pybullet as pb
+import trimesh
+
+from sim_bridge import objects as objlib
+
+SCENES = ('tabletop', 'counter', 'physical_counter')
+ARM_MODES = ('floating', 'fetch')
+TIER_COMPOSITION: dict[int, dict[str, int]] = {
+    1: {'flashlight': 2, 'spray_bottle': 2, 'spiral_bulb': 5},
+    2: {'fire_extinguisher': 2, 'spray_bottle': 2, 'spiral_bulb': 5},
+    3: {'fire_extinguisher': 2, 'flashlight': 2, 'spray_bottle': 2, 'spiral_bulb': 3},
+}
+WORKSURFACE_HALF_EXTENT_M = 0.2
+TIME_STEP_S = 1.0 / 240.0
+PLACEMENT_GAP_M = 0.003
+SPAWN_HEIGHT_M = 5e-4  # objects start this far above their rest height so nothing starts in penetration
+REST_LINEAR_MPS = 2e-3
+REST_ANGULAR_RADPS = 2e-2
+REST_STEPS = 12  # consecutive steps at rest before settling stops
+MAX_SETTLE_STEPS = 720  # 3 s of simulated time
+
+TABLE_COLOR = (128, 128, 136)
+COUNTER_COLOR = (150, 140, 128)
+CABINET_COLOR = (205, 195, 170)
+WALL_COLOR = (215, 215, 210)
+
+
+@dataclass
+class SceneConfig:
+    """What to build. scene: 'tabletop' | 'counter' | 'physical_counter'; tier 1..3 (ignored with a scene file);
+    seed: placement (and noise) seed; scene_file: path of a YAML scene file (see ``scene_file``); arm_mode:
+    'floating' (any pose on V) or 'fetch' (FetchArm IK); depth_noise_std_m: depth noise at 1 m (0 = off)."""
+
+    scene: str = 'tabletop'
+    tier: int = 1
+    seed: int = 0
+    scene_file: Optional[str] = None
+    arm_mode: str = 'floating'
+    depth_noise_std_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.scene not in SCENES:
+            raise ValueError(f'scene must be one of {SCENES}, got {self.scene!r}')
+        if int(self.tier) not in TIER_COMPOSITION or int(self.tier) != self.tier:
+            raise ValueError(f'tier must be 1, 2 or 3, got {self.tier!r}')
+        if self.arm_mode not in ARM_MODES:
+            raise ValueError(f'arm_mode must be one of {ARM_MODES}, got {self.arm_mode!r}')
+        if not np.isfinite(self.depth_noise_std_m) or self.depth_noise_std_m < 0:
+            raise ValueError(f'depth_noise_std_m must be >= 0, got {self.depth_noise_std_m!r}')
+        self.tier = int(self.tier)
+        self.seed = int(self.seed)
+
+
+@dataclass
+class ObjectRequest:
+    """One object to put in a scene. pose: None (uniform placement), (x, y, yaw_deg) on the worksurface, or a full
+    4x4 T_world_object (dropped from there and settled). mesh in its object frame (z up, resting at z = 0)."""
+
+    kind: str
+    mesh: trimesh.Trimesh
+    color_rgb: tuple[int, int, int]
+    mass_kg: float
+    is_target: bool = False
+    pose: Optional[object] = None
+    name: Optional[str] = None
+
+
+@dataclass
+class SceneObject:
+    """An object of a built scene; ``mesh`` in the object frame, ``body_id`` its pybullet body."""
+
+    name: str
+    kind: str
+    mesh: trimesh.Trimesh
+    color_rgb: tuple[int, int, int]
+    mass_kg: float
+    is_target: bool
+    body_id: int
+    com_local: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+
+@dataclass
+class StaticBody:
+    """A fixed body (table, counter, cabinet, wall): mesh in the world frame."""
+
+    name: str
+    mesh_world: trimesh.Trimesh
+    color_rgb: tuple[int, int, int]
+    body_id: int
+
+
+def builtin_request(kind: str, is_target: bool = False, pose=None, name: Optional[str] = None) -> ObjectRequest:
+    """An ObjectRequest for a built-in object type of ``objects.OBJECT_SPECS``."""
+    spec = objlib.OBJECT_SPECS[kind]
+    return ObjectRequest(kind, objlib.object_mesh(kind), spec.color_rgb, spec.mass_kg, is_target, pose, name)
+
+
+def tier_requests(tier: int) -> list[ObjectRequest]:
+    """The target plus the tier's 10 distractors (largest first, which makes rejection placement converge fast)."""
+    order = ('fire_extinguisher', 'spray_bottle', 'flashlight', 'spiral_bulb')
+    reqs = [builtin_request(objlib.TARGET_OBJECT, is_target=True, name='target')]
+    comp = TIER_COMPOSITION[tier]
+    for kind in order:
+        for i in range(comp.get(kind, 0)):
+            reqs.append(builtin_request(kind, name=f'{kind}_{i}'))
+    # the target is placed last (among the small ones) so its location is as uniform as everybody else's
+    return reqs[1:] + reqs[:1]
+
+
+def _box(extents, centre) -> trimesh.Trimesh:
+    return trimesh.creation.box(extents=extents, transform=trimesh.transformations.translation_matrix(centre))
+
+
+def static_meshes(scene: str) -> list[tuple[str, trimesh.Trimesh, tuple[int, int, int]]]:
+    """(name, world mesh, colour) of the scene's fixed bodies (see the module docstring for sizes)."""
+    if scene == 'tabletop':
+        return [('table', _box((0.6, 0.6, 0.03), (0.0, 0.0, -0.015)), TABLE_COLOR)]
+    return [
+        ('counter', _box((0.8, 1.4, 0.03), (-0.1, 0.0, -0.015)), COUNTER_COLOR),
+        ('back_wall', _box((0.2, 1.4, 0.85), (-0.4, 0.0, 0.425)), WALL_COLOR),
+        ('cabinet', _box((0.6, 1.4, 0.35), (-0.2, 0.0, 0.675)), CABINET_COLOR),
+    ]
+
+
+def yaw_pose(x_m: float, y_m: float, yaw_rad: float, z_m: float = 0.0) -> np.ndarray:
+    """4x4 T_world_object of an upright object at (x, y, z) rotated by yaw about z."""
+    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+    T = np.eye(4)
+    T[:2, :2] = [[c, -s], [s, c]]
+    T[:3, 3] = (x_m, y_m, z_m)
+    return T
+
+
+def footprint_radius_m(mesh: trimesh.Trimesh) -> float:
+    """Radius of the object's footprint circle about its z axis (metres)."""
+    return float(np.max(np.linalg.norm(mesh.vertices[:, :2], axis=1)))
+
+
+def place_objects(requests: Sequence[ObjectRequest], rng: np.random.Generator,
+                  half_extent_m: float = WORKSURFACE_HALF_EXTENT_M, max_tries: int = 400) -> list[np.ndarray]:
+    """4x4 initial poses: explicit poses as given, the rest uniform on the worksurface without footprint overlap.
+
+    Raises RuntimeError when an object cannot be placed in ``max_tries`` draws (an over-full scene file).
+    """
+    poses: list[Optional[np.ndarray]] = [None] * len(requests)
+    placed: list[tuple[float, float, float]] = []  # (x, y, radius) of the upright ones, for the overlap test
+    for i, req in enumerate(requests):
+        if req.pose is None:
+            continue
+        pose = np.asarray(req.pose, dtype=np.float64)
+        if pose.shape == (3,):
+            pose = yaw_pose(pose[0], pose[1], np.radians(pose[2]))
+        elif pose.shape != (4, 4):
+            raise ValueError(f'object {req.name or req.kind}: pose must be (x, y, yaw_deg) or 4x4, got {pose.shape}')
+        poses[i] = pose
+        placed.append((pose[0, 3], pose[1, 3], footprint_radius_m(req.mesh)))
+    for i, req in enumerate(requests):
+        if poses[i] is not None:
+            continue
+        r = footprint_radius_m(req.mesh)
+        for _ in range(max_tries):
+            x, y = rng.uniform(-half_extent_m, half_extent_m, 2)
+            yaw = rng.uniform(0.0, 2.0 * np.pi)
+            if all(np.hypot(x - px, y - py) >= r + pr + PLACEMENT_GAP_M for px, py, pr in placed):
+                break
+        else:
+            raise RuntimeError(f'could not place {req.name or req.kind} without overlap in {max_tries} draws')
+        poses[i] = yaw_pose(x, y, yaw)
+        placed.append((x, y, r))
+    return poses  # type: ignore[return-value]
+
+
+def _quat_xyzw(R: np.ndarray) -> list[float]:
+    q = trimesh.transformations.quaternion_from_matrix(np.block([[R, np.zeros((3, 1))], [np.zeros((1, 3)), 1]]))
+    return [float(q[1]), float(q[2]), float(q[3]), float(q[0])]  # trimesh is wxyz, pybullet xyzw
+
+
+def pose_from_pybullet(position, quat_xyzw) -> np.ndarray:
+    """4x4 from a pybullet position + xyzw quaternion."""
+    T = np.eye(4)
+    T[:3, :3] = np.asarray(pb.getMatrixFromQuaternion(quat_xyzw)).reshape(3, 3)
+    T[:3, 3] = position
+    return T
+
+
+class Scene:
+    """A built, settled pybullet world. ``objects`` (the target among them), ``static_bodies``; owns its client."""
+
+    def __init__(self, config: SceneConfig, requests: Optional[Sequence[ObjectRequest]] = None,
+                 scene_kind: Optional[str] = None):
+        self.config = config
+        self.scene_kind = scene_kind or config.scene
+        if self.scene_kind not in SCENES:
+            raise ValueError(f'scene must be one of {SCENES}, got {self.scene_kind!r}')
+        reqs = list(requests) if requests is not None else tier_requests(config.tier)
+        if sum(r.is_target for r in reqs) != 1:
+            raise ValueError(f'a scene needs exactly one target object, got {sum(r.is_target for r in reqs)}')
+        self.client = pb.connect(pb.DIRECT)
+        self._setup_physics()
+        self.static_bodies = [self._add_static(n, m, c) for n, m, c in static_meshes(self.scene_kind)]
+        rng = np.random.default_rng(config.seed)
+        poses = place_objects(reqs, rng)
+        self.objects: list[SceneObject] = []
+        used: dict[str, int] = {}
+        for req, pose in zip(reqs, poses):
+            name = req.name or f'{req.kind}_{used.get(req.kind, 0)}'
+            used[req.kind] = used.get(req.kind, 0) + 1
+            if any(o.name == name for o in self.objects):
+                raise ValueError(f'duplicate object name {name!r}')
+            self.objects.append(self._add_object(name, req, pose))
+        self.settle_steps = self.settle()
+        self.version = 0  # bumped whenever object poses change (the renderer rebuilds its scene then)
+
+    # --- building ----------------------------------------------------------------------------------------------
+    def _setup_physics(self) -> None:
+        c = self.client
+        pb.resetSimulation(physicsClientId=c)
+        pb.setPhysicsEngineParameter(fixedTimeStep=TIME_STEP_S, numSolverIterations=50, numSubSteps=0,
+                                     deterministicOverlappingPairs=1, enableFileCaching=0, physicsClientId=c)
+        pb.setGravity(0.0, 0.0, -9.81, physicsClientId=c)
+
+    def _add_static(self, name: str, mesh: trimesh.Trimesh, color) -> StaticBody:
+        half = mesh.extents / 2.0
+        shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half.tolist(), physicsClientId=self.client)
+        body = pb.createMultiBody(0.0, shape, -1, mesh.bounds.mean(axis=0).tolist(), physicsClientId=self.client)
+        pb.changeDynamics(body, -1, lateralFriction=0.6, collisionMargin=2e-4, physicsClientId=self.client)
+        return StaticBody(name, mesh, tuple(color), body)
+
+    def _add_object(self, name: str, req: ObjectRequest, pose: np.ndarray) -> SceneObject:
+        c = self.client
+        hull = req.mesh.convex_hull
+        com = np.asarray(hull.center_mass if hull.is_volume else req.mesh.bounds.mean(axis=0), dtype=np.float64)
+        # the pybullet base frame is the centre of mass; the mesh (object) frame sits at -com in it
+        shape = pb.createCollisionShape(pb.GEOM_MESH, vertices=(hull.vertices - com).tolist(), physicsClientId=c)
+        T = np.asarray(pose, dtype=np.float64).copy()
+        T[2, 3] += SPAWN_HEIGHT_M
+        T_com = T @ trimesh.transformations.translation_matrix(com)
+        body = pb.createMultiBody(float(req.mass_kg), shape, -1, T_com[:3, 3].tolist(), _quat_xyzw(T_com[:3, :3]),
+                                  physicsClientId=c)
+        pb.changeDynamics(body, -1, lateralFriction=0.6, spinningFriction=1e-3, rollingFriction=1e-4,
+                          restitution=0.0, linearDamping=0.04, angularDamping=0.04, collisionMargin=2e-4,
+                          physicsClientId=c)
+        return SceneObject(name, req.kind, req.mesh, tuple(req.color_rgb), float(req.mass_kg), req.is_target, body,
+                           com)
+
+    # --- physics -----------------------------------------------------------------------------------------------
+    def step(self, n: int = 1) -> None:
+        for _ in range(n):
+            pb.stepSimulation(physicsClientId=self.client)
+        self.version += 1
+
+    def max_speeds(self) -> tuple[float, float]:
+        """(max linear m/s, max angular rad/s) over the objects."""
+        lin, ang = 0.0, 0.0
+        for o in self.objects:
+            v, w = pb.getBaseVelocity(o.body_id, physicsClientId=self.client)
+            lin = max(lin, float(np.linalg.norm(v)))
+            ang = max(ang, float(np.linalg.norm(w)))
+        return lin, ang
+
+    def settle(self, max_steps: int = MAX_SETTLE_STEPS) -> int:
+        """Step until every object is at rest for REST_STEPS consecutive steps; returns the steps taken."""
+        calm = 0
+        for i in range(1, max_steps + 1):
+            pb.stepSimulation(physicsClientId=self.client)
+            lin, ang = self.max_speeds()
+            calm = calm + 1 if (lin < REST_LINEAR_MPS and ang < REST_ANGULAR_RADPS) else 0
+            if calm >= REST_STEPS:
+                break
+        self.version = getattr(self, 'version', 0) + 1
+        return i
+
+    # --- queries -----------------------------------------------------------------------------------------------
+    @property
+    def target(self) -> SceneObject:
+        return next(o for o in self.objects if o.is_target)
+
+    @property
+    def object_names(self) -> list[str]:
+        return [o.name for o in self.objects]
+
+    def object(self, name: str) -> SceneObject:
+        for o in self.objects:
+            if o.name == name:
+                return o
+        raise KeyError(f'no object {name!r} in the scene')
+
+    def object_pose(self, obj: SceneObject) -> np.ndarray:
+        """4x4 T_world_object (the mesh frame) of one object."""
+        pos, quat = pb.getBasePositionAndOrientation(obj.body_id, physicsClientId=self.client)
+        return pose_from_pybullet(pos, quat) @ trimesh.transformations.translation_matrix(-obj.com_local)
+
+    def object_poses(self) -> dict[str, np.ndarray]:
+        return {o.name: self.object_pose(o) for o in self.objects}
+
+    def close(self) -> None:
+        if self.client is not None and pb.isConnected(physicsClientId=self.client):
+            pb.disconnect(physicsClientId=self.client)
+        self.client = None
