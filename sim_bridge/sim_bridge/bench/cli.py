@@ -16,6 +16,7 @@ SUBCOMMANDS = {
     'grasp': ('sim_bridge.bench.grasp_bench', 'suction grasp planning on a 640x480 frame'),
     'plan': ('sim_bridge.bench.plan_bench', 'AVPLUG view planning on maps from sim scenes'),
     'decode': ('sim_bridge.bench.decode_bench', 'PointCloud2 / Image decoding at 640x480'),
+    'ik': ('sim_bridge.bench.arm_bench', 'FetchArm camera-pose IK on the seed view spheres'),
     'rollouts': ('sim_bridge.bench.rollouts', 'Table 4.1 / Fig. 4.2: AVPLUG vs GridSearch rollouts'),
 }
 
