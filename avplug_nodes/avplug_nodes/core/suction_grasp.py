@@ -1,0 +1,528 @@
+"""Planarity-based suction grasp planner (Dex-Net 3.0 style, seed §3.2 and §4 "Physical Experiments"), ROS-free.
+
+Given one depth image, the target mask, the intrinsics and the camera pose, ``SuctionGraspPlanner.plan`` returns the
+best 5-DOF suction grasp (contact point + approach axis, world frame), its quality q in [0, 1] and why the other
+candidates were rejected. Steps (every step vectorized over all candidates; only the mask's bounding box is used):
+
+1. **Candidates**: ``num_candidates`` pixels drawn without replacement (from the ``numpy.random.Generator``) among the
+   mask's pixels with a valid depth (finite, > 0; NaN = no return is skipped).
+2. **Surface normal** from depth at each candidate: cross product of the central differences of the deprojected points
+   ``normal_radius_m`` away (converted to pixels at the candidate's depth) along the image rows and columns; all four
+   neighbours must be target pixels with valid depth (else ``no_normal``). The normal, flipped to point away from the
+   camera, must lie within ``max_normal_angle_deg`` (psi = 15 deg) of the optical axis (+z), else ``normal_angle``.
+3. **Ring planarity**: ``ring_points`` points on a circle of the cup's diameter (``cup_diameter_m``, 15 mm as in
+   Dex-Net 3.0's dataset) in the tangent plane at the contact are projected into the image; the surface points under
+   them (depth at the nearest pixel) form the ring the cup seals on. Every ring pixel must be a target pixel with valid
+   depth and inside the image (else ``ring_off_target``). A plane is fitted to the ring (least squares, smallest
+   eigenvector of the covariance); its normal, oriented away from the camera, is the **approach axis** (direction of
+   tool motion into the surface) and must also lie within psi of the optical axis (else ``approach_angle``: camera
+   and tool are aligned, so the tool cannot tilt further).
+   **Quality**: e = RMS perpendicular distance of the ring's surface points from the fitted plane (metres);
+   ``q = clip(1 - e / planarity_scale_m, 0, 1)``. With the default scale of 4 mm, q >= 0.75 <=> e <= 1 mm and
+   q >= 0.8 <=> e <= 0.8 mm; a flat face gives q ~ 1, a ring across a box edge q ~ 0. Below ``quality_threshold``
+   (0.75 sim / 0.8 physical) -> ``low_quality``.
+4. **Collision** (candidates that pass 1-3, in order of decreasing quality, until the first collision-free one):
+   the gripper model is swept (a) along the approach axis from the camera standoff (the tool tip starts
+   ``approach_standoff_m`` before the contact; default: at the camera's depth of the contact) to the contact, and
+   (b) from the contact straight up (world +z) by ``extraction_m`` = 0.3 m (the seed's upward extraction). It is
+   tested against the observed point cloud (the whole depth image at ``collision_stride_px``) minus the contact patch
+   (points closer than ``contact_patch_radius_m`` to the contact). During extraction the target's own points are
+   ignored, since the target leaves with the cup. Swept-volume tests are exact and analytic: for every point the
+   parameter interval over which it lies inside each shape is intersected with the sweep ([0, length]).
+   Checked and colliding -> ``collision``; feasible but never checked because a better one was free -> ``outranked``.
+   Ranking: quality (rounded to 1e-3), then distance to the centroid of the visible target points (Dex-Net 3.0's
+   planarity-centroid baseline: among planar patches, prefer central ones).
+
+Gripper model (tool frame: origin at the contact, +z = approach axis, +x = the camera's +x made perpendicular to it;
+"s" = distance behind the contact, along -z). The camera sits on the tool with its optical axis on the tool axis:
+  * suction cup: cylinder, diameter ``cup_diameter_m`` (15 mm), s in [0, ``cup_length_m`` = 25 mm]
+  * tool shaft: cylinder, diameter ``shaft_diameter_m`` (25 mm), next ``shaft_length_m`` (100 mm)
+  * camera body: box ``camera_body_x_m`` x ``camera_body_y_m`` (100 mm x 30 mm, image x / y), next
+    ``camera_body_depth_m`` (30 mm) along the axis (a RealSense-D435-sized wrist camera)
+  * wrist flange: cylinder, diameter ``flange_diameter_m`` (63 mm, the Fetch tool-flange boss), next
+    ``flange_length_m`` (100 mm)
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional
+
+import numba
+import numpy as np
+
+from avplug_msgs_py.camera_model import CameraIntrinsics
+from avplug_nodes.core.types import GraspPlanResult, RGBDFrame, SuctionGrasp
+
+WORLD_UP = np.array([0.0, 0.0, 1.0])
+
+# rejection reasons, in the order the pipeline applies them (GraspPlanResult.rejections keys)
+REJECTION_REASONS = ('no_normal', 'normal_angle', 'ring_off_target', 'approach_angle', 'low_quality', 'collision',
+                     'outranked')
+
+# per-candidate status codes of GraspCandidates.code: index into CANDIDATE_CODES
+CANDIDATE_CODES = ('chosen',) + REJECTION_REASONS
+
+
+@dataclass(frozen=True)
+class SuctionGraspParams:
+    """Thresholds (metres, degrees) of the planner and dimensions of the gripper model (see the module docstring)."""
+
+    cup_diameter_m: float = 0.015
+    max_normal_angle_deg: float = 15.0  # psi, for both the pixel normal and the approach axis
+    quality_threshold: float = 0.75  # 0.75 in simulation, 0.8 on the physical robot (seed §4)
+    num_candidates: int = 1000
+    ring_points: int = 32
+    planarity_scale_m: float = 0.004  # q = 1 - rms / scale
+    normal_radius_m: float = 0.004  # half-baseline of the central differences
+    # collision
+    check_collisions: bool = True
+    extraction_m: float = 0.3
+    approach_standoff_m: Optional[float] = None  # None: from the camera's depth of the contact
+    contact_patch_radius_m: float = 0.012
+    collision_stride_px: int = 2
+    # gripper model
+    cup_length_m: float = 0.025
+    shaft_diameter_m: float = 0.025
+    shaft_length_m: float = 0.10
+    camera_body_x_m: float = 0.10
+    camera_body_y_m: float = 0.03
+    camera_body_depth_m: float = 0.03
+    flange_diameter_m: float = 0.063
+    flange_length_m: float = 0.10
+
+    def gripper_shapes(self) -> np.ndarray:
+        """(K, 5) float64 rows (s0_m, s1_m, kind, a_m, b_m): kind 0 = cylinder of radius a, 1 = box of half sizes a x b."""
+        s = 0.0
+        rows = []
+        for length, kind, a, b in ((self.cup_length_m, 0, self.cup_diameter_m / 2, 0.0),
+                                   (self.shaft_length_m, 0, self.shaft_diameter_m / 2, 0.0),
+                                   (self.camera_body_depth_m, 1, self.camera_body_x_m / 2, self.camera_body_y_m / 2),
+                                   (self.flange_length_m, 0, self.flange_diameter_m / 2, 0.0)):
+            if length > 0:
+                rows.append((s, s + length, kind, a, b))
+            s += length
+        return np.array(rows, dtype=np.float64).reshape(-1, 5)
+
+    @property
+    def gripper_length_m(self) -> float:
+        return self.cup_length_m + self.shaft_length_m + self.camera_body_depth_m + self.flange_length_m
+
+    @property
+    def gripper_radius_m(self) -> float:
+        """Radius of a cylinder that contains every shape of the gripper model."""
+        return float(max(self.cup_diameter_m / 2, self.shaft_diameter_m / 2, self.flange_diameter_m / 2,
+                         np.hypot(self.camera_body_x_m / 2, self.camera_body_y_m / 2)))
+
+
+@dataclass
+class GraspCandidates:
+    """Every sampled candidate of one plan (for markers and reports), world frame.
+
+    contacts_world (M, 3), approaches_world (M, 3; NaN where no normal), quality (M,; NaN where no ring),
+    code (M,) int8 index into ``CANDIDATE_CODES`` ('chosen' or the rejection reason).
+    """
+
+    contacts_world: np.ndarray
+    approaches_world: np.ndarray
+    quality: np.ndarray
+    code: np.ndarray
+
+
+# ------------------------------------------------------------------------------------------------ swept volumes
+@numba.njit(cache=True)
+def _interval_hit(q0: float, q1: float, q2: float, w0: float, w1: float, w2: float, length: float,
+                  shapes: np.ndarray) -> bool:
+    """True iff the point at tool coordinates q - t*w lies in any shape for some t in [0, length]."""
+    eps = 1e-12
+    for k in range(shapes.shape[0]):
+        lo = 0.0
+        hi = length
+        s0 = shapes[k, 0]
+        s1 = shapes[k, 1]
+        # axial: s(t) = -(q2 - t*w2) must lie in [s0, s1]
+        if abs(w2) < eps:
+            if -q2 < s0 or -q2 > s1:
+                continue
+        else:
+            ta = (s0 + q2) / w2
+            tb = (s1 + q2) / w2
+            if ta > tb:
+                ta, tb = tb, ta
+            lo = max(lo, ta)
+            hi = min(hi, tb)
+            if lo > hi:
+                continue
+        if shapes[k, 2] == 0.0:
+            # cylinder: |q_xy - t w_xy|^2 <= r^2
+            r = shapes[k, 3]
+            A = w0 * w0 + w1 * w1
+            B = q0 * w0 + q1 * w1
+            C = q0 * q0 + q1 * q1 - r * r
+            if A < eps:
+                if C > 0.0:
+                    continue
+            else:
+                disc = B * B - A * C
+                if disc < 0.0:
+                    continue
+                sq = np.sqrt(disc)
+                lo = max(lo, (B - sq) / A)
+                hi = min(hi, (B + sq) / A)
+        else:
+            # box: |q_x - t w_x| <= a and |q_y - t w_y| <= b
+            for qq, ww, half in ((q0, w0, shapes[k, 3]), (q1, w1, shapes[k, 4])):
+                if abs(ww) < eps:
+                    if abs(qq) > half:
+                        lo = 1.0
+                        hi = 0.0
+                else:
+                    ta = (qq - half) / ww
+                    tb = (qq + half) / ww
+                    if ta > tb:
+                        ta, tb = tb, ta
+                    lo = max(lo, ta)
+                    hi = min(hi, tb)
+        if lo <= hi:
+            return True
+    return False
+
+
+@numba.njit(cache=True)
+def _point_hits(d0: float, d1: float, d2: float, is_target: bool, R: np.ndarray, approach_len: float,
+                we0: float, we1: float, we2: float, extract_len: float, pr2: float, shapes: np.ndarray) -> bool:
+    """One point (offset d from the contact, camera frame) against both sweeps (see ``_sweep_first_hit``)."""
+    if d0 * d0 + d1 * d1 + d2 * d2 < pr2:
+        return False  # the contact patch
+    q0 = R[0, 0] * d0 + R[1, 0] * d1 + R[2, 0] * d2
+    q1 = R[0, 1] * d0 + R[1, 1] * d1 + R[2, 1] * d2
+    q2 = R[0, 2] * d0 + R[1, 2] * d1 + R[2, 2] * d2
+    # approach: the tool sits tau * approach before the contact, i.e. the point is at q + tau * e_z
+    if _interval_hit(q0, q1, q2, 0.0, 0.0, -1.0, approach_len, shapes):
+        return True
+    return (not is_target) and _interval_hit(q0, q1, q2, we0, we1, we2, extract_len, shapes)
+
+
+@numba.njit(cache=True)
+def _sweep_first_hit(depth: np.ndarray, is_target: np.ndarray, xs: np.ndarray, ys: np.ndarray, stride: int,
+                     contact: np.ndarray, R: np.ndarray, approach_len: float, up: np.ndarray, extract_len: float,
+                     patch_r: float, shapes: np.ndarray) -> int:
+    """Flat pixel index of the first observed point the gripper hits, -1 if none, for the sweep along -approach
+    from ``approach_len`` to the contact and the lift by ``extract_len`` along ``up`` (target points are ignored
+    during the lift: the target leaves with the cup).
+
+    Everything is in the camera frame: points are deprojected on the fly from ``depth`` (H x W metres, NaN = no
+    return; every ``stride``-th pixel; x = xs[u] * z, y = ys[v] * z), R's columns are the tool axes, ``contact`` the
+    tool origin, ``up`` the world's up direction. Points within ``patch_r`` of the contact are skipped."""
+    we0 = R[0, 0] * up[0] + R[1, 0] * up[1] + R[2, 0] * up[2]  # the lift in tool coordinates
+    we1 = R[0, 1] * up[0] + R[1, 1] * up[1] + R[2, 1] * up[2]
+    we2 = R[0, 2] * up[0] + R[1, 2] * up[1] + R[2, 2] * up[2]
+    pr2 = patch_r * patch_r
+    for v in range(0, depth.shape[0], stride):
+        for u in range(0, depth.shape[1], stride):
+            z = depth[v, u]
+            if not (z > 0.0) or not np.isfinite(z):
+                continue
+            if _point_hits(xs[u] * z - contact[0], ys[v] * z - contact[1], z - contact[2], is_target[v, u], R,
+                           approach_len, we0, we1, we2, extract_len, pr2, shapes):
+                return v * depth.shape[1] + u
+    return -1
+
+
+@numba.njit(cache=True)
+def _points_hit(points: np.ndarray, is_target: np.ndarray, contact: np.ndarray, R: np.ndarray,
+                approach_len: float, up: np.ndarray, extract_len: float, patch_r: float, shapes: np.ndarray) -> bool:
+    """``_sweep_first_hit`` over a short (K, 3) list of camera-frame points (earlier hits, tried first)."""
+    we0 = R[0, 0] * up[0] + R[1, 0] * up[1] + R[2, 0] * up[2]
+    we1 = R[0, 1] * up[0] + R[1, 1] * up[1] + R[2, 1] * up[2]
+    we2 = R[0, 2] * up[0] + R[1, 2] * up[1] + R[2, 2] * up[2]
+    for i in range(points.shape[0]):
+        if _point_hits(points[i, 0] - contact[0], points[i, 1] - contact[1], points[i, 2] - contact[2],
+                       is_target[i], R, approach_len, we0, we1, we2, extract_len, patch_r * patch_r, shapes):
+            return True
+    return False
+
+
+@numba.njit(cache=True)
+def _first_free(depth: np.ndarray, is_target: np.ndarray, xs: np.ndarray, ys: np.ndarray, stride: int,
+                contacts: np.ndarray, Rs: np.ndarray, standoffs: np.ndarray, up: np.ndarray, extract_len: float,
+                patch_r: float, shapes: np.ndarray) -> int:
+    """Index of the first collision-free grasp of (M, 3) contacts / (M, 3, 3) tool axes / (M,) standoffs, checked
+    in the given order (every earlier one collides), or -1. Obstacle points that stopped earlier grasps are tried
+    first for each next one (neighbouring candidates usually hit the same obstacle)."""
+    cache = np.empty((64, 3))
+    cache_t = np.zeros(64, dtype=np.bool_)
+    n_cache = 0
+    w = depth.shape[1]
+    for m in range(contacts.shape[0]):
+        c = contacts[m]
+        R = Rs[m]
+        if n_cache > 0 and _points_hit(cache[:n_cache], cache_t[:n_cache], c, R, standoffs[m], up, extract_len,
+                                       patch_r, shapes):
+            continue
+        hit = _sweep_first_hit(depth, is_target, xs, ys, stride, c, R, standoffs[m], up, extract_len, patch_r,
+                               shapes)
+        if hit < 0:
+            return m
+        v = hit // w
+        u = hit - v * w
+        z = depth[v, u]
+        slot = n_cache if n_cache < 64 else m % 64
+        cache[slot, 0] = xs[u] * z
+        cache[slot, 1] = ys[v] * z
+        cache[slot, 2] = z
+        cache_t[slot] = is_target[v, u]
+        if n_cache < 64:
+            n_cache += 1
+    return -1
+
+
+# ------------------------------------------------------------------------------------------------ planner
+def _angle_deg(cos_values: np.ndarray) -> np.ndarray:
+    return np.degrees(np.arccos(np.clip(cos_values, -1.0, 1.0)))
+
+
+class SuctionGraspPlanner:
+    """Samples, scores and collision-checks suction grasps on the target (see the module docstring)."""
+
+    def __init__(self, params: SuctionGraspParams = SuctionGraspParams()):
+        if params.cup_diameter_m <= 0 or params.planarity_scale_m <= 0 or params.num_candidates < 1:
+            raise ValueError('cup_diameter_m and planarity_scale_m must be > 0 and num_candidates >= 1')
+        if params.ring_points < 3 or params.collision_stride_px < 1:
+            raise ValueError('ring_points must be >= 3 and collision_stride_px >= 1')
+        self.params = params
+        self._shapes = params.gripper_shapes()
+
+    # -- public API ---------------------------------------------------------------------------------------------
+    def plan(self, depth_m: np.ndarray, mask: np.ndarray, intrinsics: CameraIntrinsics, T_world_camera: np.ndarray,
+             rng: Optional[np.random.Generator] = None) -> GraspPlanResult:
+        """Best grasp on the target in one frame -> GraspPlanResult (status 'ok' | 'not_visible' | 'no_grasp').
+
+        depth_m: H x W metres (optical-frame z), NaN = no return; mask: H x W bool target mask; T_world_camera: 4x4
+        pose of the optical frame; rng: candidate sampling (None -> ``default_rng(0)``, deterministic).
+        Raises ValueError when the image sizes disagree with the intrinsics.
+        """
+        return self.plan_with_candidates(depth_m, mask, intrinsics, T_world_camera, rng)[0]
+
+    def is_graspable(self, frame: RGBDFrame, mask: Optional[np.ndarray] = None) -> bool:
+        """True iff ``plan(...)`` on the frame is 'ok'; ``mask`` defaults to the frame's ground-truth target mask."""
+        m = frame.target_mask_gt if mask is None else mask
+        if m is None:
+            raise ValueError('is_graspable needs a mask: the frame has no target_mask_gt and none was given')
+        return self.plan(frame.depth_m, m, frame.intrinsics, frame.T_world_camera).status == 'ok'
+
+    def plan_with_candidates(self, depth_m: np.ndarray, mask: np.ndarray, intrinsics: CameraIntrinsics,
+                             T_world_camera: np.ndarray, rng: Optional[np.random.Generator] = None
+                             ) -> tuple[GraspPlanResult, GraspCandidates]:
+        """``plan`` plus every candidate with its quality and verdict (for markers)."""
+        p = self.params
+        depth = np.asarray(depth_m, dtype=np.float32)
+        m = np.asarray(mask).astype(bool, copy=False)
+        shape = (intrinsics.height, intrinsics.width)
+        if depth.shape != shape or m.shape != shape:
+            raise ValueError(f'depth {depth.shape} and mask {m.shape} must both be {shape} (the intrinsics)')
+        T = np.asarray(T_world_camera, dtype=np.float64)
+        if T.shape != (4, 4) or not np.isfinite(T).all():
+            raise ValueError(f'T_world_camera must be a finite 4x4 matrix, got shape {T.shape}')
+        rng = np.random.default_rng(0) if rng is None else rng
+        empty = GraspCandidates(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0, np.int8))
+
+        with np.errstate(invalid='ignore'):
+            valid_full = m & np.isfinite(depth) & (depth > 0)
+        rows = np.flatnonzero(valid_full.any(axis=1))
+        if rows.size == 0:
+            return GraspPlanResult('not_visible', None, {}, 0, p.quality_threshold), empty
+        cols = np.flatnonzero(valid_full[rows[0]:rows[-1] + 1].any(axis=0))
+        v0, v1, u0, u1 = int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+
+        # everything below works on the mask's bounding box (ring and normal neighbours never leave the mask)
+        V = valid_full[v0:v1, u0:u1]
+        D = depth[v0:v1, u0:u1]
+        h, w = V.shape
+        fx, fy, cx, cy = intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy
+        xs = ((np.arange(u0, u1, dtype=np.float32) - np.float32(cx)) / np.float32(fx))
+        ys = ((np.arange(v0, v1, dtype=np.float32) - np.float32(cy)) / np.float32(fy))
+        P = np.empty((h, w, 3), dtype=np.float32)
+        P[..., 0] = xs[None, :] * D
+        P[..., 1] = ys[:, None] * D
+        P[..., 2] = D
+
+        pool = np.flatnonzero(V)
+        n = min(p.num_candidates, pool.size)
+        pick = np.sort(rng.choice(pool.size, size=n, replace=False)) if n < pool.size else np.arange(pool.size)
+        flat = pool[pick]
+        cv_, cu_ = np.divmod(flat, w)
+        contact_cam = P[cv_, cu_].astype(np.float64)
+        code = np.full(n, -1, dtype=np.int8)
+        quality = np.full(n, np.nan)
+        approach_cam = np.full((n, 3), np.nan)
+
+        # --- 2. pixel normals -------------------------------------------------------------------------------
+        z = contact_cam[:, 2]
+        k = np.clip(np.rint(fx * p.normal_radius_m / z), 1, 50).astype(np.int64)
+
+        def gather(dv: np.ndarray, du: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            vv, uu = cv_ + dv, cu_ + du
+            inside = (vv >= 0) & (vv < h) & (uu >= 0) & (uu < w)
+            vv, uu = np.clip(vv, 0, h - 1), np.clip(uu, 0, w - 1)
+            return P[vv, uu].astype(np.float64), inside & V[vv, uu]
+
+        pr, ok_r = gather(0, k)
+        pl, ok_l = gather(0, -k)
+        pd, ok_d = gather(k, 0)
+        pu, ok_u = gather(-k, 0)
+        normal = np.cross(pr - pl, pd - pu)  # x right, y down: points away from the camera for a facing surface
+        nn = np.linalg.norm(normal, axis=1)
+        has_normal = ok_r & ok_l & ok_d & ok_u & (nn > 1e-12)
+        normal = normal / np.where(nn > 0, nn, 1.0)[:, None]
+        normal *= np.where(normal[:, 2] < 0, -1.0, 1.0)[:, None]
+        normal_angle = _angle_deg(normal[:, 2])
+        code[~has_normal] = CANDIDATE_CODES.index('no_normal')
+        code[has_normal & (normal_angle > p.max_normal_angle_deg)] = CANDIDATE_CODES.index('normal_angle')
+
+        # --- 3. ring planarity ------------------------------------------------------------------------------
+        live = np.flatnonzero(code < 0)
+        if live.size:
+            nl = normal[live]
+            ref = np.zeros_like(nl)
+            ref[:, 0] = 1.0  # camera x: never parallel to a normal within psi of +z
+            e1 = ref - (ref * nl).sum(axis=1, keepdims=True) * nl
+            e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+            e2 = np.cross(nl, e1)
+            theta = np.linspace(0.0, 2.0 * np.pi, p.ring_points, endpoint=False)
+            r = p.cup_diameter_m / 2.0
+            ring = (contact_cam[live, None, :] + r * (np.cos(theta)[None, :, None] * e1[:, None, :]
+                                                       + np.sin(theta)[None, :, None] * e2[:, None, :]))
+            with np.errstate(divide='ignore', invalid='ignore'):
+                ru = np.rint(fx * ring[..., 0] / ring[..., 2] + cx).astype(np.int64) - u0
+                rv = np.rint(fy * ring[..., 1] / ring[..., 2] + cy).astype(np.int64) - v0
+            inside = (ring[..., 2] > 0) & (ru >= 0) & (ru < w) & (rv >= 0) & (rv < h)
+            ru, rv = np.clip(ru, 0, w - 1), np.clip(rv, 0, h - 1)
+            on_target = (inside & V[rv, ru]).all(axis=1)
+            code[live[~on_target]] = CANDIDATE_CODES.index('ring_off_target')
+            live, rv, ru = live[on_target], rv[on_target], ru[on_target]
+        if live.size:
+            S = P[rv, ru].astype(np.float64)  # (L, R, 3) surface under the ring
+            centred = S - S.mean(axis=1, keepdims=True)
+            cov = np.einsum('lri,lrj->lij', centred, centred) / p.ring_points
+            evals, evecs = np.linalg.eigh(cov)  # ascending: column 0 is the plane normal
+            axis = evecs[:, :, 0]
+            axis *= np.where(axis[:, 2] < 0, -1.0, 1.0)[:, None]
+            rms = np.sqrt(np.maximum(evals[:, 0], 0.0))
+            approach_cam[live] = axis
+            quality[live] = np.clip(1.0 - rms / p.planarity_scale_m, 0.0, 1.0)
+            bad_axis = _angle_deg(axis[:, 2]) > p.max_normal_angle_deg
+            code[live[bad_axis]] = CANDIDATE_CODES.index('approach_angle')
+            low = ~bad_axis & (quality[live] < p.quality_threshold)
+            code[live[low]] = CANDIDATE_CODES.index('low_quality')
+
+        # --- 4. collision, best first -----------------------------------------------------------------------
+        R_wc, t_wc = T[:3, :3], T[:3, 3]
+        contacts_world = contact_cam @ R_wc.T + t_wc
+        approaches_world = approach_cam @ R_wc.T
+        feasible = np.flatnonzero(code < 0)
+        # rank: quality (to 1e-3, float noise on flat faces is not a preference), then the distance to the centroid
+        # of the visible target (Dex-Net 3.0's planarity-centroid rule: central grasps resist more wrench)
+        centroid = P[V].astype(np.float64).mean(axis=0)
+        centre_dist = np.linalg.norm(contact_cam - centroid, axis=1)
+        rank_q = np.round(np.where(np.isfinite(quality), quality, -1.0), 3)
+        order = feasible[np.lexsort((centre_dist[feasible], -rank_q[feasible]))]
+        collision_free = np.zeros(n, dtype=bool)
+        checked = np.zeros(n, dtype=bool)
+        scene = {'depth': np.ascontiguousarray(depth), 'is_target': np.ascontiguousarray(valid_full),
+                 'intrinsics': intrinsics, 'up': np.ascontiguousarray(R_wc.T @ WORLD_UP)}
+        chosen = -1
+        if order.size:
+            k = self._first_free(contact_cam[order], approach_cam[order], scene)
+            n_checked = order.size if k < 0 else k + 1
+            checked[order[:n_checked]] = True
+            code[order[:n_checked]] = CANDIDATE_CODES.index('collision')
+            if k >= 0:
+                chosen = int(order[k])
+                collision_free[chosen] = True
+        code[code < 0] = CANDIDATE_CODES.index('outranked')
+        if chosen >= 0:
+            code[chosen] = CANDIDATE_CODES.index('chosen')
+
+        rejections = {}
+        for reason in REJECTION_REASONS:
+            count = int(np.count_nonzero(code == CANDIDATE_CODES.index(reason)))
+            if count:
+                rejections[reason] = count
+
+        # best: the chosen grasp, else the highest-quality candidate with an approach axis (for reports)
+        best = None
+        best_idx = chosen
+        if best_idx < 0:
+            scored = np.flatnonzero(np.isfinite(quality))
+            if scored.size:
+                best_idx = int(scored[np.lexsort((centre_dist[scored], -rank_q[scored]))[0]])
+                if not checked[best_idx]:
+                    collision_free[best_idx] = self._collision_free(contact_cam[best_idx], approach_cam[best_idx],
+                                                                    scene)
+        if best_idx >= 0:
+            best = SuctionGrasp(contact_world=contacts_world[best_idx].copy(),
+                                approach_world=approaches_world[best_idx].copy(),
+                                quality=float(quality[best_idx]), collision_free=bool(collision_free[best_idx]),
+                                normal_angle_deg=float(normal_angle[best_idx]))
+        status = 'ok' if chosen >= 0 else 'no_grasp'
+        result = GraspPlanResult(status, best, rejections, int(n), p.quality_threshold)
+        return result, GraspCandidates(contacts_world, approaches_world, quality, code)
+
+    # -- collision helpers --------------------------------------------------------------------------------------
+    def _rays(self, intrinsics: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
+        """Per-column x / z and per-row y / z of the pixel rays (float64), cached per intrinsics."""
+        if getattr(self, '_rays_key', None) != intrinsics:
+            self._rays_key = intrinsics
+            self._rays_xy = ((np.arange(intrinsics.width, dtype=np.float64) - intrinsics.cx) / intrinsics.fx,
+                             (np.arange(intrinsics.height, dtype=np.float64) - intrinsics.cy) / intrinsics.fy)
+        return self._rays_xy
+
+    def _tool_frames(self, contacts_cam: np.ndarray, approaches_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(M, 3, 3) tool axes (columns x, y, z; z = approach, x = the camera's x made perpendicular) and (M,)
+        approach standoffs: the tool tip starts at the camera (its depth of the contact along the approach) unless
+        ``approach_standoff_m`` is set."""
+        zt = approaches_cam / np.linalg.norm(approaches_cam, axis=1, keepdims=True)
+        xt = np.zeros_like(zt)
+        xt[:, 0] = 1.0
+        xt -= zt[:, :1] * zt
+        xt /= np.linalg.norm(xt, axis=1, keepdims=True)
+        Rs = np.ascontiguousarray(np.stack([xt, np.cross(zt, xt), zt], axis=2))
+        if self.params.approach_standoff_m is None:
+            standoffs = np.maximum((contacts_cam * zt).sum(axis=1), 0.0)
+        else:
+            standoffs = np.full(len(zt), float(self.params.approach_standoff_m))
+        return Rs, np.ascontiguousarray(standoffs)
+
+    def _first_free(self, contacts_cam: np.ndarray, approaches_cam: np.ndarray, scene: dict) -> int:
+        """Position of the first collision-free grasp in the given order (all before it collide), or -1."""
+        p = self.params
+        if not p.check_collisions:
+            return 0
+        Rs, standoffs = self._tool_frames(contacts_cam, approaches_cam)
+        xs, ys = self._rays(scene['intrinsics'])
+        return int(_first_free(scene['depth'], scene['is_target'], xs, ys, int(p.collision_stride_px),
+                               np.ascontiguousarray(contacts_cam, dtype=np.float64), Rs, standoffs, scene['up'],
+                               float(p.extraction_m), float(p.contact_patch_radius_m), self._shapes))
+
+    def _collision_free(self, contact_cam: np.ndarray, approach_cam: np.ndarray, scene: dict) -> bool:
+        """Swept-gripper check of one grasp (camera frame) against the observed depth image (see the docstring)."""
+        return self._first_free(contact_cam[None, :], approach_cam[None, :], scene) == 0
+
+
+def grasp_pose_matrix(grasp: SuctionGrasp, T_world_camera: Optional[np.ndarray] = None) -> np.ndarray:
+    """4x4 world pose of a grasp: translation = contact, z axis = approach; x axis = the camera's x made
+    perpendicular to the approach when ``T_world_camera`` is given (else world x, or world y if parallel)."""
+    zt = np.asarray(grasp.approach_world, dtype=np.float64)
+    zt = zt / np.linalg.norm(zt)
+    if T_world_camera is not None:
+        ref = np.asarray(T_world_camera, dtype=np.float64)[:3, 0]
+    else:
+        ref = np.array([1.0, 0.0, 0.0]) if abs(zt[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    xt = ref - float(ref @ zt) * zt
+    if np.linalg.norm(xt) < 1e-9:
+        ref = np.array([0.0, 1.0, 0.0])
+        xt = ref - float(ref @ zt) * zt
+    xt /= np.linalg.norm(xt)
+    T = np.eye(4)
+    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = xt, np.cross(zt, xt), zt, grasp.contact_world
+    return T

@@ -1,0 +1,202 @@
+"""`avplug-bench grasp`: suction grasp planning on a 640x480 frame with 1000 candidates.
+
+The frame comes from ``sim_bridge.world.SimWorld`` (tabletop scene, tier, seed) when that module is importable, else
+from ``SyntheticScene``: a small open3d RaycastingScene (worksurface, red bulb, distractors) rendered here. The
+planner is warmed up once (numba compile / cache load), then timed ``--repeats`` times on the same frame with the same
+seed. Last stdout line: ``{"plan_ms_median": ..., "candidates": 1000, ...}``.
+
+``SyntheticScene`` is also the renderer of the perception tests: RGB with Lambert + Phong shading (specular
+highlights), depth (optical-frame z, metres, NaN = no return) and the ground-truth target mask.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from typing import Optional
+
+import numpy as np
+
+from avplug_msgs_py.camera_model import CameraIntrinsics
+from avplug_nodes.core.sphere import look_at_pose
+from avplug_nodes.core.types import RGBDFrame
+
+DEFAULT_INTRINSICS = CameraIntrinsics(640, 480, 554.3, 554.3, 319.5, 239.5)  # ~60 deg horizontal FOV
+
+
+class SyntheticScene:
+    """Triangle meshes with flat colours, ray cast by open3d; ``render`` gives an RGBDFrame with the target's mask.
+
+    Meshes are open3d legacy TriangleMesh objects in the world frame (metres). Colours are RGB 0..255 albedos.
+    """
+
+    def __init__(self):
+        import open3d as o3d
+
+        self._o3d = o3d
+        self._scene = o3d.t.geometry.RaycastingScene()
+        self._albedo: list[np.ndarray] = []
+        self._is_target: list[bool] = []
+
+    def add_mesh(self, mesh, albedo_rgb, is_target: bool = False) -> int:
+        mesh.compute_triangle_normals()
+        gid = self._scene.add_triangles(self._o3d.t.geometry.TriangleMesh.from_legacy(mesh))
+        while len(self._albedo) <= gid:
+            self._albedo.append(np.zeros(3))
+            self._is_target.append(False)
+        self._albedo[gid] = np.asarray(albedo_rgb, dtype=np.float64)
+        self._is_target[gid] = bool(is_target)
+        return gid
+
+    # convenience primitives (world frame, metres)
+    def add_box(self, size_xyz, center_xyz, albedo_rgb, is_target: bool = False, rotation=None) -> int:
+        o3d = self._o3d
+        m = o3d.geometry.TriangleMesh.create_box(*size_xyz)
+        m.translate(-0.5 * np.asarray(size_xyz, dtype=np.float64))
+        if rotation is not None:
+            m.rotate(np.asarray(rotation, dtype=np.float64), center=np.zeros(3))
+        m.translate(np.asarray(center_xyz, dtype=np.float64))
+        return self.add_mesh(m, albedo_rgb, is_target)
+
+    def add_cylinder(self, radius_m: float, height_m: float, center_xyz, albedo_rgb, is_target: bool = False,
+                     rotation=None, resolution: int = 96) -> int:
+        o3d = self._o3d
+        m = o3d.geometry.TriangleMesh.create_cylinder(radius=radius_m, height=height_m, resolution=resolution)
+        if rotation is not None:
+            m.rotate(np.asarray(rotation, dtype=np.float64), center=np.zeros(3))
+        m.translate(np.asarray(center_xyz, dtype=np.float64))
+        return self.add_mesh(m, albedo_rgb, is_target)
+
+    def add_sphere(self, radius_m: float, center_xyz, albedo_rgb, is_target: bool = False,
+                   resolution: int = 60) -> int:
+        m = self._o3d.geometry.TriangleMesh.create_sphere(radius=radius_m, resolution=resolution)
+        m.translate(np.asarray(center_xyz, dtype=np.float64))
+        return self.add_mesh(m, albedo_rgb, is_target)
+
+    def add_bulb(self, base_xyz, albedo_rgb=(200, 25, 30), is_target: bool = True) -> list[int]:
+        """A lying-down A19-like bulb (FACTS: 60 mm wide, ~110 mm long, E26 base 26 mm): sphere + neck cylinder."""
+        b = np.asarray(base_xyz, dtype=np.float64)
+        ids = [self.add_sphere(0.03, b + [0.0, 0.0, 0.03], albedo_rgb, is_target)]
+        rot_y = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])  # cylinder axis z -> x
+        ids.append(self.add_cylinder(0.013, 0.05, b + [0.045, 0.0, 0.03], albedo_rgb, is_target, rotation=rot_y))
+        return ids
+
+    def render(self, T_world_camera: np.ndarray, intrinsics: CameraIntrinsics = DEFAULT_INTRINSICS,
+               light_dir_world=(0.3, -0.2, 1.0), ambient: float = 0.35, diffuse: float = 0.65,
+               specular: float = 0.0, shininess: float = 40.0, gain: float = 1.0,
+               noise_rgb: float = 0.0, rng: Optional[np.random.Generator] = None, stamp_ns: int = 0) -> RGBDFrame:
+        """Ray cast one frame. ``gain`` scales brightness (clipped to 255); ``specular`` > 0 adds Phong highlights
+        (white); ``noise_rgb`` adds Gaussian colour noise (std, 0..255 units) drawn from ``rng``."""
+        o3d = self._o3d
+        T = np.asarray(T_world_camera, dtype=np.float64)
+        dirs = intrinsics.pixel_rays().reshape(-1, 3).astype(np.float64) @ T[:3, :3].T  # z = 1 in the camera frame
+        rays = np.concatenate([np.broadcast_to(T[:3, 3], dirs.shape), dirs], axis=1).astype(np.float32)
+        ans = self._scene.cast_rays(o3d.core.Tensor(rays))
+        t_hit = ans['t_hit'].numpy()
+        gid = ans['geometry_ids'].numpy().astype(np.int64)
+        normals = ans['primitive_normals'].numpy().astype(np.float64)
+        hit = np.isfinite(t_hit)
+        depth = np.where(hit, t_hit, np.nan).astype(np.float32)  # |d_z| = 1, so t is the optical-frame z
+        albedo = np.zeros((gid.size, 3))
+        is_target = np.zeros(gid.size, dtype=bool)
+        if self._albedo:
+            table = np.stack(self._albedo)
+            safe = np.where(hit, gid, 0)
+            albedo = np.where(hit[:, None], table[safe], 0.0)
+            is_target = hit & np.asarray(self._is_target)[safe]
+        view = -dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+        normals *= np.where((normals * view).sum(axis=1) < 0, -1.0, 1.0)[:, None]  # face the camera
+        light = np.asarray(light_dir_world, dtype=np.float64)
+        light = light / np.linalg.norm(light)
+        lambert = np.clip(normals @ light, 0.0, None)
+        color = albedo * (ambient + diffuse * lambert)[:, None]
+        if specular > 0:
+            refl = 2.0 * (normals @ light)[:, None] * normals - light
+            spec = np.clip((refl * view).sum(axis=1), 0.0, None) ** shininess
+            color += 255.0 * specular * (spec * hit)[:, None]
+        color *= gain
+        if noise_rgb > 0:
+            rng = np.random.default_rng(0) if rng is None else rng
+            color += rng.normal(0.0, noise_rgb, color.shape)
+        rgb = np.clip(np.rint(color), 0, 255).astype(np.uint8).reshape(intrinsics.height, intrinsics.width, 3)
+        return RGBDFrame(rgb=rgb, depth_m=depth.reshape(intrinsics.height, intrinsics.width), intrinsics=intrinsics,
+                         T_world_camera=T, stamp_ns=stamp_ns,
+                         target_mask_gt=is_target.reshape(intrinsics.height, intrinsics.width))
+
+
+def tabletop_scene() -> SyntheticScene:
+    """Worksurface (0.4 m square, top at z = 0), the red bulb and a few non-red distractors."""
+    s = SyntheticScene()
+    s.add_box((0.4, 0.4, 0.02), (0.0, 0.0, -0.01), (150, 150, 140))
+    s.add_bulb((0.0, 0.0, 0.0))
+    s.add_cylinder(0.019, 0.25, (-0.09, 0.06, 0.125), (40, 60, 170))  # flashlight barrel, upright
+    s.add_box((0.1, 0.068, 0.25), (0.1, 0.1, 0.125), (230, 230, 225))  # spray bottle footprint
+    s.add_cylinder(0.008, 0.12, (0.05, -0.1, 0.06), (240, 240, 200))  # spiral-bulb-sized tube
+    return s
+
+
+def _frame(args) -> tuple[RGBDFrame, str]:
+    try:
+        from sim_bridge.world import SceneConfig, SimWorld  # noqa: WPS433 (optional: written in parallel)
+    except ImportError:
+        SimWorld = None
+    if SimWorld is not None and not args.synthetic:
+        from avplug_nodes.core.sphere import View
+
+        world = SimWorld(SceneConfig(scene='tabletop', tier=args.tier, seed=args.seed))
+        try:
+            # the first of 32 seeded views that shows the target well (>= 1500 px), else the best of them
+            rng = np.random.default_rng(args.seed)
+            best = None
+            for p in world.sphere.sample_positions(rng, 32):
+                frame = world.render(View.from_arrays(p, (0.0, 0.0, 0.0)))
+                visible = int(frame.target_mask_gt.sum())
+                if best is None or visible > int(best.target_mask_gt.sum()):
+                    best = frame
+                if visible >= 1500:
+                    break
+        finally:
+            world.close()
+        if best is not None and best.target_mask_gt.any():
+            return best, f'SimWorld tabletop tier {args.tier} seed {args.seed}'
+        print('no SimWorld view shows the target; falling back to the synthetic frame', file=sys.stderr)
+    T = look_at_pose(np.array([0.12, -0.05, 0.45]), np.array([0.0, 0.0, 0.03]))
+    return tabletop_scene().render(T), 'synthetic open3d tabletop'
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('--candidates', type=int, default=1000, help='grasp candidates per plan (default 1000)')
+    parser.add_argument('--repeats', type=int, default=30, help='timed plans (default 30)')
+    parser.add_argument('--tier', type=int, default=1, choices=(1, 2, 3), help='SimWorld tier (default 1)')
+    parser.add_argument('--seed', type=int, default=0, help='scene and sampling seed (default 0)')
+    parser.add_argument('--synthetic', action='store_true', help='use the synthetic open3d frame even if SimWorld exists')
+
+
+def main(args) -> int:
+    from avplug_nodes.core.suction_grasp import SuctionGraspParams, SuctionGraspPlanner
+
+    if args.candidates < 1 or args.repeats < 1:
+        print('avplug-bench grasp: --candidates and --repeats must be >= 1', file=sys.stderr)
+        return 2
+    frame, source = _frame(args)
+    mask = frame.target_mask_gt
+    planner = SuctionGraspPlanner(SuctionGraspParams(num_candidates=args.candidates))
+    result = planner.plan(frame.depth_m, mask, frame.intrinsics, frame.T_world_camera,
+                          np.random.default_rng(args.seed))  # warm-up: numba compile or cache load
+    times_ms = []
+    for _ in range(args.repeats):
+        t0 = time.perf_counter()
+        result = planner.plan(frame.depth_m, mask, frame.intrinsics, frame.T_world_camera,
+                              np.random.default_rng(args.seed))
+        times_ms.append(1e3 * (time.perf_counter() - t0))
+    med = float(np.median(times_ms))
+    h, w = frame.depth_m.shape
+    print(f'frame: {source}, {w}x{h}, target pixels {int(mask.sum())}')
+    print(f'plan: status {result.status}, candidates {result.num_candidates}, '
+          f'quality {result.best.quality if result.best else float("nan"):.3f}, rejections {result.rejections}')
+    print(f'plan time over {args.repeats} runs: median {med:.2f} ms, min {min(times_ms):.2f}, max {max(times_ms):.2f}')
+    print(json.dumps({'plan_ms_median': round(med, 3), 'candidates': int(result.num_candidates),
+                      'status': result.status, 'frame': source, 'width': w, 'height': h,
+                      'plan_ms_min': round(min(times_ms), 3), 'repeats': args.repeats}))
+    return 0

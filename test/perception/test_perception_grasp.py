@@ -1,0 +1,235 @@
+"""Suction grasp planner core: box face vs edge, cylinders, overhang on the exit, empty mask, NaN depth."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from avplug_nodes.core.sphere import look_at_pose
+from avplug_nodes.core.suction_grasp import (CANDIDATE_CODES, SuctionGraspParams, SuctionGraspPlanner,
+                                             grasp_pose_matrix)
+from avplug_nodes.core.types import RGBDFrame
+from sim_bridge.bench.grasp_bench import SyntheticScene, tabletop_scene
+
+RED = (200, 25, 30)
+GREY = (150, 150, 140)
+
+
+def _table(scene: SyntheticScene) -> SyntheticScene:
+    scene.add_box((0.4, 0.4, 0.02), (0.0, 0.0, -0.01), GREY)
+    return scene
+
+
+def _plan(frame: RGBDFrame, params: SuctionGraspParams = SuctionGraspParams(), seed: int = 0):
+    planner = SuctionGraspPlanner(params)
+    return planner.plan_with_candidates(frame.depth_m, frame.target_mask_gt, frame.intrinsics,
+                                        frame.T_world_camera, np.random.default_rng(seed))
+
+
+def _angle_deg(a, b) -> float:
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return float(np.degrees(np.arccos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1, 1))))
+
+
+def _rotation_with_z(z) -> np.ndarray:
+    z = np.asarray(z, float) / np.linalg.norm(z)
+    x = np.cross([0.0, 1.0, 0.0], z)
+    x /= np.linalg.norm(x)
+    return np.stack([x, np.cross(z, x), z], axis=1)
+
+
+@pytest.fixture(scope='module')
+def box_frame() -> RGBDFrame:
+    """A red 80 x 60 x 50 mm box on the table seen from 10 deg off vertical: top face and the +x side visible."""
+    scene = _table(SyntheticScene())
+    scene.add_box((0.08, 0.06, 0.05), (0.0, 0.0, 0.025), RED, is_target=True)
+    return scene.render(look_at_pose(np.array([0.07, 0.0, 0.45]), np.array([0.0, 0.0, 0.05])))
+
+
+def test_perception_grasp_box_picks_the_flat_face_over_the_edge(box_frame):
+    result, cands = _plan(box_frame)
+    assert result.status == 'ok' and result.success
+    assert result.num_candidates == 1000 and result.quality_threshold == 0.75
+    g = result.best
+    assert g.collision_free and g.quality >= 0.95
+    assert abs(g.contact_world[2] - 0.05) < 1.5e-3  # on the top face
+    assert abs(g.contact_world[0]) < 0.04 - 0.007 and abs(g.contact_world[1]) < 0.03 - 0.007  # the cup fits inside
+    assert _angle_deg(g.approach_world, [0.0, 0.0, -1.0]) < 2.0  # straight into the top face
+    assert abs(np.linalg.norm(g.approach_world) - 1.0) < 1e-9
+    # candidates within the cup's radius of the top/side edge (x = 40 mm) are never accepted
+    near_edge = (np.abs(cands.contacts_world[:, 0] - 0.04) < 0.007) & (cands.contacts_world[:, 2] > 0.045)
+    assert near_edge.sum() > 10
+    codes = {CANDIDATE_CODES[c] for c in cands.code[near_edge]}
+    assert not codes & {'chosen', 'outranked', 'collision'}
+    # the side face (normal +x, 80 deg from the optical axis) is rejected by the normal test
+    side = cands.contacts_world[:, 2] < 0.045
+    assert side.sum() > 10
+    assert {CANDIDATE_CODES[c] for c in cands.code[side]} <= {'normal_angle', 'no_normal', 'ring_off_target'}
+    assert sum(result.rejections.values()) == result.num_candidates - 1
+
+
+def test_perception_grasp_ring_planarity_rejects_rings_across_the_edge(box_frame):
+    """With a 1 mm normal baseline the pixel normals next to the edge pass psi; the ring then crosses onto the
+    side face and planarity rejects it."""
+    result, cands = _plan(box_frame, SuctionGraspParams(normal_radius_m=0.001))
+    assert result.status == 'ok' and abs(result.best.contact_world[0]) < 0.033
+    near_edge = (np.abs(cands.contacts_world[:, 0] - 0.04) < 0.006) & (cands.contacts_world[:, 2] > 0.045)
+    ringed = near_edge & np.isfinite(cands.quality)
+    assert ringed.sum() > 5
+    assert np.all(cands.quality[ringed] < 0.75)
+    assert {CANDIDATE_CODES[c] for c in cands.code[ringed]} <= {'low_quality', 'approach_angle'}
+    top = (np.abs(cands.contacts_world[:, 0]) < 0.025) & (np.abs(cands.contacts_world[:, 1]) < 0.015)
+    assert np.all(cands.quality[top & np.isfinite(cands.quality)] > 0.95)  # the same metric on the flat face
+
+
+def test_perception_grasp_box_edge_on_has_no_grasp():
+    """The same box turned 45 deg about x: a ridge faces the camera, both faces are 45 deg off the optical axis."""
+    scene = _table(SyntheticScene())
+    c, s = np.cos(np.pi / 4), np.sin(np.pi / 4)
+    rot_x = np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+    scene.add_box((0.08, 0.06, 0.06), (0.0, 0.0, 0.05), RED, is_target=True, rotation=rot_x)
+    frame = scene.render(look_at_pose(np.array([0.0, 0.0, 0.45]), np.array([0.0, 0.0, 0.05])))
+    result, _ = _plan(frame)
+    assert result.status == 'no_grasp'
+    assert result.rejections.get('normal_angle', 0) > 0.5 * result.num_candidates
+
+
+def test_perception_grasp_cylinder_side_seen_edge_on_is_rejected():
+    """A 38 mm flashlight barrel lying along x: graspable on its top line from above, not when the view looks 40
+    deg along its axis (every surface normal is >= 40 deg off the optical axis)."""
+    scene = _table(SyntheticScene())
+    rot_y = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+    scene.add_cylinder(0.019, 0.2, (0.0, 0.0, 0.019), RED, is_target=True, rotation=rot_y)
+    above = scene.render(look_at_pose(np.array([0.0, 0.0, 0.45]), np.array([0.0, 0.0, 0.019])))
+    ok, _ = _plan(above)
+    assert ok.status == 'ok' and abs(ok.best.contact_world[1]) < 0.006  # near the top line
+    position = 0.43 * np.array([np.sin(np.radians(40)), 0.0, np.cos(np.radians(40))])
+    edge_on = scene.render(look_at_pose(position, np.array([0.0, 0.0, 0.019])))
+    result, cands = _plan(edge_on)
+    assert result.status == 'no_grasp'
+    assert max(result.rejections, key=result.rejections.get) == 'normal_angle'
+    assert not {CANDIDATE_CODES[c] for c in cands.code} & {'chosen', 'outranked', 'collision'}
+
+
+def test_perception_grasp_thin_tube_is_narrower_than_the_cup():
+    """A 12 mm tube (spiral-bulb size) seen from above: every ring leaves the mask."""
+    scene = _table(SyntheticScene())
+    rot_y = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+    scene.add_cylinder(0.006, 0.12, (0.0, 0.0, 0.006), RED, is_target=True, rotation=rot_y)
+    frame = scene.render(look_at_pose(np.array([0.0, 0.0, 0.45]), np.array([0.0, 0.0, 0.006])))
+    result, _ = _plan(frame)
+    assert result.status == 'no_grasp'
+    assert result.rejections.get('ring_off_target', 0) > 0
+
+
+def _overhang_scene(with_plate: bool) -> RGBDFrame:
+    """A red 60 mm plate-like box whose face looks at a camera 45 deg off vertical, under a shelf (z 140-150 mm)
+    that leaves the line of sight free but covers the space straight above the target."""
+    cam = np.array([0.30, 0.0, 0.35])
+    centre = np.array([0.0, 0.0, 0.06])
+    scene = _table(SyntheticScene())
+    scene.add_box((0.06, 0.06, 0.02), centre, RED, is_target=True, rotation=_rotation_with_z(cam - centre))
+    if with_plate:
+        scene.add_box((0.2, 0.2, 0.01), (-0.05, 0.0, 0.145), (60, 60, 180))
+    return scene.render(look_at_pose(cam, centre))
+
+
+def test_perception_grasp_exit_blocked_by_overhang_is_rejected():
+    free, _ = _plan(_overhang_scene(with_plate=False))
+    assert free.status == 'ok' and free.best.collision_free
+    blocked, cands = _plan(_overhang_scene(with_plate=True))
+    assert blocked.status == 'no_grasp'
+    assert blocked.rejections.get('collision', 0) > 0
+    assert blocked.best is not None and not blocked.best.collision_free
+    assert blocked.best.quality >= 0.75  # a good grasp by planarity, lost only to the exit
+    # with the extraction switched off the same grasps are fine: the approach itself is free
+    no_exit, _ = _plan(_overhang_scene(with_plate=True), SuctionGraspParams(extraction_m=0.0))
+    assert no_exit.status == 'ok'
+
+
+def test_perception_grasp_approach_blocked_by_clutter_is_rejected():
+    """A 14 mm bar 40 mm above the middle of a 50 x 50 mm top face, camera straight above: the cup fits beside
+    the bar's shadow, but the 25 mm tool shaft cannot pass the bar."""
+    def frame(with_bar: bool) -> RGBDFrame:
+        scene = _table(SyntheticScene())
+        scene.add_box((0.05, 0.05, 0.05), (0.0, 0.0, 0.025), RED, is_target=True)
+        if with_bar:
+            scene.add_box((0.014, 0.3, 0.01), (0.0, 0.0, 0.095), (60, 60, 180))
+        return scene.render(look_at_pose(np.array([0.0, 0.0, 0.45]), np.array([0.0, 0.0, 0.05])))
+
+    free, _ = _plan(frame(False))
+    assert free.status == 'ok'
+    for params in (SuctionGraspParams(), SuctionGraspParams(extraction_m=0.0)):  # the approach alone collides
+        blocked, _ = _plan(frame(True), params)
+        assert blocked.status == 'no_grasp'
+        assert blocked.rejections.get('collision', 0) > 0 and not blocked.best.collision_free
+        assert blocked.best.quality >= 0.75
+
+
+def test_perception_grasp_empty_mask_is_not_visible(box_frame):
+    planner = SuctionGraspPlanner()
+    empty = np.zeros_like(box_frame.target_mask_gt)
+    r = planner.plan(box_frame.depth_m, empty, box_frame.intrinsics, box_frame.T_world_camera)
+    assert r.status == 'not_visible' and r.best is None and r.num_candidates == 0 and not r.success
+    all_nan = np.full_like(box_frame.depth_m, np.nan)
+    r = planner.plan(all_nan, box_frame.target_mask_gt, box_frame.intrinsics, box_frame.T_world_camera)
+    assert r.status == 'not_visible'
+
+
+def test_perception_grasp_nan_depth_is_skipped(box_frame):
+    rng = np.random.default_rng(5)
+    depth = box_frame.depth_m.copy()
+    holes = rng.random(depth.shape) < 0.05
+    depth[holes] = np.nan
+    frame = RGBDFrame(box_frame.rgb, depth, box_frame.intrinsics, box_frame.T_world_camera,
+                      target_mask_gt=box_frame.target_mask_gt)
+    result, cands = _plan(frame)
+    assert result.status == 'ok' and np.isfinite(result.best.contact_world).all()
+    assert np.isfinite(cands.contacts_world).all()
+
+
+def test_perception_grasp_is_deterministic_and_seed_dependent(box_frame):
+    a, ca = _plan(box_frame, seed=3)
+    b, cb = _plan(box_frame, seed=3)
+    c, cc = _plan(box_frame, seed=4)
+    assert np.array_equal(a.best.contact_world, b.best.contact_world) and a.rejections == b.rejections
+    assert np.array_equal(ca.contacts_world, cb.contacts_world)
+    assert not np.array_equal(ca.contacts_world, cc.contacts_world)  # another sample of the mask
+    assert c.status == 'ok'
+    d = SuctionGraspPlanner().plan(box_frame.depth_m, box_frame.target_mask_gt, box_frame.intrinsics,
+                                   box_frame.T_world_camera)  # rng=None: the documented default_rng(0)
+    e, _ = _plan(box_frame, seed=0)
+    assert np.array_equal(d.best.contact_world, e.best.contact_world)
+
+
+def test_perception_grasp_quality_threshold_and_is_graspable(box_frame):
+    planner = SuctionGraspPlanner()
+    assert planner.is_graspable(box_frame)
+    assert not planner.is_graspable(box_frame, mask=np.zeros_like(box_frame.target_mask_gt))
+    strict = SuctionGraspPlanner(SuctionGraspParams(quality_threshold=1.01))
+    assert not strict.is_graspable(box_frame)
+    frame = RGBDFrame(box_frame.rgb, box_frame.depth_m, box_frame.intrinsics, box_frame.T_world_camera)
+    with pytest.raises(ValueError):
+        planner.is_graspable(frame)
+
+
+def test_perception_grasp_bulb_on_tabletop_and_pose_matrix():
+    T = look_at_pose(np.array([0.12, -0.05, 0.45]), np.array([0.0, 0.0, 0.03]))
+    frame = tabletop_scene().render(T)
+    result, _ = _plan(frame)
+    assert result.status == 'ok'
+    g = result.best
+    # the contact is on the bulb's sphere, the approach points into it (towards the sphere's centre)
+    assert abs(np.linalg.norm(g.contact_world - [0.0, 0.0, 0.03]) - 0.03) < 1.5e-3
+    assert _angle_deg(g.approach_world, np.array([0.0, 0.0, 0.03]) - g.contact_world) < 5.0
+    assert _angle_deg(g.approach_world, T[:3, 2]) <= 15.0
+    P = grasp_pose_matrix(g, T)
+    assert np.allclose(P[:3, 2], g.approach_world) and np.allclose(P[:3, 3], g.contact_world)
+    assert np.allclose(P[:3, :3].T @ P[:3, :3], np.eye(3), atol=1e-9) and np.linalg.det(P[:3, :3]) > 0
+
+
+def test_perception_grasp_bad_input(box_frame):
+    planner = SuctionGraspPlanner()
+    with pytest.raises(ValueError):
+        planner.plan(box_frame.depth_m[:, :-1], box_frame.target_mask_gt, box_frame.intrinsics, np.eye(4))
+    with pytest.raises(ValueError):
+        SuctionGraspPlanner(SuctionGraspParams(cup_diameter_m=0.0))
