@@ -1,0 +1,39 @@
+# AVPLUG: the one parameters file of the node graph (ros2 params-file format).
+# ros_ws/run_graph.sh passes it to every node with `--ros-args --params-file` and overrides scene / tier / seed /
+# policy (and the executive's result_path) with `-p` from its command line. A node ignores parameters it does not
+# declare, so the shared `/**` section reaches every node that wants it.
+/**:
+  ros__parameters:
+    scene: tabletop        # tabletop | counter
+    tier: 1                # 1 | 2 | 3 (clutter level, seed §4)
+    seed: 0                # scene seed: scene, initial view and planner randomness derive from it
+    policy: avplug         # avplug | gridsearch (the view_planner's policy; the executive records it)
+
+sim_bridge:
+  ros__parameters:
+    idle_rate_hz: 1.0      # idle-rate republication of the current frame (same stamp)
+
+arm_executive:
+  ros__parameters:
+    max_steps: 212              # H (seed §4)
+    execute_grasp: true         # approach, suction, extraction through the sim after a grasp is found
+    reset_scene: false          # call the sim's reset service first (else start from the current view)
+    # result_path: set by the launcher with -p (<out>/result.json); a node-specific entry here would win over -p
+    episode_time_limit_s: 0.0   # 0 = no whole-episode limit (every single wait is bounded anyway)
+    startup_timeout_s: 60.0     # first camera pose (graph start-up, numba compiles)
+    service_wait_s: 30.0        # how long a (vanished) service is waited for before a call fails
+    service_retries: 2          # re-sends after a call got no answer in time
+    observe_timeout_s: 30.0     # mapper's support plane with the frame's stamp
+    target_points_timeout_s: 15.0
+    plan_grasp_timeout_s: 30.0
+    plan_view_timeout_s: 30.0
+    move_timeout_s: 30.0
+    grasp_exec_timeout_s: 60.0
+    reset_timeout_s: 60.0
+    planner_status_timeout_s: 2.0  # the planner status JSON that comes with each plan
+    stale_timeout_s: 30.0       # grasp answers for an older frame are asked again for this long
+    stale_retry_delay_s: 0.2
+    fresh_start: true            # reset the map and take a fresh frame once the whole graph is up
+    plan_view_recaptures: 2     # planner inputs missing (e.g. it restarted): fresh frame, ask again
+    max_move_attempts: 2        # a refused move tries the next-ranked view of the same plan
+    linger_s: 0.5
