@@ -130,6 +130,7 @@ def plot_boxes(records: Sequence[dict], metric: str, path: Path) -> None:
         ax.boxplot(data, orientation='horizontal', tick_labels=[f'{s} T{t}' for s, t in labels], showfliers=True)
         ax.set_title(POLICY_LABEL.get(policy, policy))
         ax.set_xlabel(unit)
+        ax.set_xlim(left=0.0)
         ax.grid(axis='x', alpha=0.3)
     fig.suptitle(f'{unit} of successful rollouts')
     fig.tight_layout()

@@ -1,0 +1,351 @@
+"""`avplug-bench rollouts`: the seed's Table 4.1 and Fig. 4.2 — AVPLUG vs GridSearch over seeded sim scenes.
+
+For every configuration (scene x tier x policy) it runs N rollouts of ``sim_bridge.inprocess.run_rollout`` (the same
+episode loop and cores the ROS graph runs, in-process), then writes
+
+* ``DIR/results.json``: ``{"rollouts": [record, ...], "summary": {"configs": [row, ...], ...}}`` (CONTRACT.md; a record
+  is documented in ``sim_bridge.inprocess``, a row in ``report_table.summarize``);
+* ``DIR/table.md``: Table 4.1 layout (median and IQR of steps and distance over successful rollouts, success rate,
+  median plan time), also printed;
+* ``DIR/steps.png``, ``DIR/distance.png``: Fig. 4.2-style box plots.
+
+Reproducibility: rollout i of (scene, tier) gets the scene seed ``rollout_seed(S, scene, tier, i)``, the same for both
+policies, so AVPLUG and GridSearch face the same scenes and initial views; and each rollout runs alone in its
+worker process, so the records (all but wall-clock timings) are identical whatever ``--jobs`` or ``--backend``.
+
+Crashes: an exception inside a rollout is recorded as a failed record (``failure = "crash: <Type>: <message>"``);
+a worker process that dies (segfault, ``os._exit``) is recorded as ``failure = "crash: worker process died (exit code
+N)"`` and replaced; nothing is lost. Test hook: ``--inject-failure I[:raise|:move|:exit]`` makes rollout index I of
+every configuration raise after its scene is built (``raise``, the default), raise from its first move inside the
+episode loop (``move``), or hard-exit its worker process there (``exit``); it exists for the tests, never use it
+for figures.
+
+Backends: ``local`` (default) runs ``--jobs`` spawned worker processes (``--jobs 0`` runs in this process, for
+debugging); ``ray`` submits the same rollout function as Ray tasks to ``ray.init(address=--address)`` (Ray is an
+optional extra: ``pip install ray``, not in requirements.txt).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+import zlib
+from collections import deque
+from pathlib import Path
+from typing import Callable, Optional
+
+import numpy as np
+
+SCENES = ('tabletop', 'counter')
+TIERS = (1, 2, 3)
+POLICIES = ('avplug', 'gridsearch')
+INJECT_MODES = ('raise', 'move', 'exit')
+
+
+def rollout_seed(base_seed: int, scene: str, tier: int, index: int) -> int:
+    """Scene seed of rollout ``index`` of (scene, tier): a stable hash of the four (policy-independent, 31-bit)."""
+    ss = np.random.SeedSequence([int(base_seed) & 0xFFFFFFFF, zlib.crc32(scene.encode()), int(tier), int(index)])
+    return int(ss.generate_state(1, dtype=np.uint32)[0] & 0x7FFFFFFF)
+
+
+def _one_line_error(prog: str) -> Callable[[str], None]:
+    def error(message: str) -> None:
+        print(f'{prog}: error: {message}', file=sys.stderr)
+        sys.exit(2)
+    return error
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.error = _one_line_error('avplug-bench rollouts')  # bad arguments: exit 2 with one line, no usage dump
+    parser.add_argument('--scene', default='all', choices=SCENES + ('all',))
+    parser.add_argument('--tier', default='all', choices=[str(t) for t in TIERS] + ['all'])
+    parser.add_argument('--policy', default='all', choices=POLICIES + ('all',))
+    parser.add_argument('--rollouts', type=int, default=6, help='rollouts per configuration (the seed: 100)')
+    parser.add_argument('--seed', type=int, default=0)
+    parser.add_argument('--jobs', type=int, default=max(1, os.cpu_count() or 1),
+                        help='parallel worker processes (0: run in this process)')
+    parser.add_argument('--out', default='bench_out', help='output folder')
+    parser.add_argument('--scene-file', default=None, help='a user scene file (see README), used for every config')
+    parser.add_argument('--max-steps', type=int, default=212, help='horizon H (the seed: 212)')
+    parser.add_argument('--detector', default='ground_truth', choices=('ground_truth', 'hsv'))
+    parser.add_argument('--no-execute', action='store_true', help='skip grasp execution and extraction')
+    parser.add_argument('--backend', default='local', choices=('local', 'ray'))
+    parser.add_argument('--address', default=None, help='Ray cluster address (with --backend ray)')
+    parser.add_argument('--inject-failure', default=None, metavar='I[:raise|:move|:exit]',
+                        help='TEST HOOK: rollout index I of every config crashes (see the module docstring)')
+
+
+def _parse_inject(spec: Optional[str]) -> tuple[Optional[int], str]:
+    if spec is None:
+        return None, 'raise'
+    index_text, _, mode = spec.partition(':')
+    mode = mode or 'raise'
+    if not index_text.isdigit() or mode not in INJECT_MODES:
+        raise ValueError(f'--inject-failure must be I, I:raise, I:move or I:exit (I >= 0), got {spec!r}')
+    return int(index_text), mode
+
+
+def build_configs(args: argparse.Namespace) -> list[dict]:
+    """The rollout configs (plain dicts of RolloutConfig fields), configuration-major, in table order."""
+    scenes = SCENES if args.scene == 'all' else (args.scene,)
+    tiers = TIERS if args.tier == 'all' else (int(args.tier),)
+    policies = ('gridsearch', 'avplug') if args.policy == 'all' else (args.policy,)
+    inject_index, inject_mode = _parse_inject(args.inject_failure)
+    configs = []
+    for scene in scenes:
+        for tier in tiers:
+            for policy in policies:
+                for i in range(args.rollouts):
+                    configs.append({
+                        'scene': scene, 'tier': tier, 'policy': policy,
+                        'seed': rollout_seed(args.seed, scene, tier, i), 'index': i,
+                        'scene_file': args.scene_file, 'max_steps': args.max_steps,
+                        'detector': args.detector, 'execute_grasp': not args.no_execute,
+                        'inject_failure': inject_mode if inject_index == i else None,
+                    })
+    return configs
+
+
+# --- running ---------------------------------------------------------------------------------------------------
+
+def _set_worker_threads(threads: int) -> None:
+    """Cap each worker's native thread pools so J workers share the cores instead of oversubscribing them."""
+    for var in ('OMP_NUM_THREADS', 'OPENBLAS_NUM_THREADS', 'MKL_NUM_THREADS', 'NUMBA_NUM_THREADS'):
+        os.environ[var] = str(threads)
+
+
+def _worker_main(conn, threads: int) -> None:
+    """Worker process: receive (index, config) over its pipe, answer (index, record); None ends it."""
+    _set_worker_threads(threads)
+    from sim_bridge.inprocess import run_rollout_safe  # heavy imports happen in the worker only
+
+    while True:
+        msg = conn.recv()
+        if msg is None:
+            break
+        index, cfg = msg
+        conn.send((index, run_rollout_safe(cfg)))
+    conn.close()
+
+
+class _Progress:
+    """A one-line progress bar on stderr, drawn only when stderr is a terminal."""
+
+    def __init__(self, total: int) -> None:
+        self.total, self.done, self.failed = total, 0, 0
+        self.enabled = sys.stderr.isatty()
+        self.t0 = time.monotonic()
+
+    def update(self, record: dict) -> None:
+        self.done += 1
+        self.failed += 0 if record.get('success') else 1
+        if not self.enabled:
+            return
+        width = 30
+        filled = int(width * self.done / max(1, self.total))
+        elapsed = time.monotonic() - self.t0
+        eta = elapsed / self.done * (self.total - self.done)
+        sys.stderr.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {self.done}/{self.total} "
+                         f"failed {self.failed}  {elapsed:5.0f}s elapsed, ~{eta:4.0f}s left ")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.enabled:
+            sys.stderr.write('\n')
+            sys.stderr.flush()
+
+
+def _crash_record(cfg: dict, reason: str) -> dict:
+    from sim_bridge.inprocess import failure_record
+
+    return failure_record(cfg, reason)
+
+
+def run_local(configs: list[dict], jobs: int, progress: _Progress) -> list[dict]:
+    """Run every config; ``jobs`` spawned workers (0: in this process). Records come back in config order."""
+    records: list[Optional[dict]] = [None] * len(configs)
+    if jobs == 0:
+        from sim_bridge.inprocess import run_rollout_safe
+
+        for i, cfg in enumerate(configs):
+            records[i] = run_rollout_safe(cfg)
+            progress.update(records[i])
+        return records  # type: ignore[return-value]
+
+    import multiprocessing as mp
+    from multiprocessing.connection import wait
+
+    ctx = mp.get_context('spawn')  # no fork: pybullet / open3d / numba state must not be inherited
+    threads = max(1, (os.cpu_count() or 1) // jobs)
+    pending = deque(range(len(configs)))
+    workers: list[dict] = []  # {'proc', 'conn', 'task'}
+
+    def start_worker() -> dict:
+        parent, child = ctx.Pipe(duplex=True)
+        proc = ctx.Process(target=_worker_main, args=(child, threads), daemon=True)
+        proc.start()
+        child.close()
+        return {'proc': proc, 'conn': parent, 'task': None}
+
+    def dispatch(w: dict) -> None:
+        if pending:
+            w['task'] = pending.popleft()
+            w['conn'].send((w['task'], configs[w['task']]))
+        else:
+            w['task'] = None
+            try:
+                w['conn'].send(None)
+            except (BrokenPipeError, OSError):
+                pass
+
+    for _ in range(min(jobs, len(configs))):
+        w = start_worker()
+        workers.append(w)
+        dispatch(w)
+    try:
+        while any(w['task'] is not None for w in workers):
+            busy = [w for w in workers if w['task'] is not None]
+            ready = wait([w['conn'] for w in busy] + [w['proc'].sentinel for w in busy], timeout=5.0)
+            for w in busy:
+                if w['conn'] not in ready and w['proc'].sentinel not in ready:
+                    continue
+                index = w['task']
+                try:
+                    got, record = w['conn'].recv() if w['conn'].poll() else (None, None)
+                except (EOFError, OSError):
+                    got, record = None, None
+                if got == index:
+                    records[index] = record
+                    progress.update(record)
+                    dispatch(w)
+                    continue
+                # no answer and the process is gone: it died mid-rollout; record it and replace the worker
+                w['proc'].join(timeout=10.0)
+                if w['proc'].is_alive():
+                    continue  # spurious wake-up; the answer is still coming
+                records[index] = _crash_record(
+                    configs[index], f"crash: worker process died (exit code {w['proc'].exitcode})")
+                progress.update(records[index])
+                w['conn'].close()
+                fresh = start_worker()
+                w.update(fresh)
+                dispatch(w)
+    finally:
+        for w in workers:
+            w['proc'].join(timeout=10.0)
+            if w['proc'].is_alive():
+                w['proc'].terminate()  # our own child, by its handle
+    return records  # type: ignore[return-value]
+
+
+def run_ray(configs: list[dict], address: Optional[str], progress: _Progress) -> list[dict]:
+    """Run every config as a Ray task of the same rollout function; a task that crashes is recorded, not lost."""
+    import ray  # optional extra, imported only here
+
+    from sim_bridge.inprocess import run_rollout_safe
+
+    ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
+    try:
+        task = ray.remote(max_retries=0)(run_rollout_safe)
+        refs = {task.remote(cfg): i for i, cfg in enumerate(configs)}
+        records: list[Optional[dict]] = [None] * len(configs)
+        remaining = list(refs)
+        while remaining:
+            ready, remaining = ray.wait(remaining, num_returns=1)
+            for ref in ready:
+                i = refs[ref]
+                try:
+                    records[i] = ray.get(ref)
+                except Exception as exc:  # noqa: BLE001 — a dead Ray worker surfaces here as a RayError
+                    records[i] = _crash_record(configs[i], f'crash: {type(exc).__name__}: {str(exc).splitlines()[0]}')
+                progress.update(records[i])
+        return records  # type: ignore[return-value]
+    finally:
+        ray.shutdown()
+
+
+# --- the sub-command ---------------------------------------------------------------------------------------------
+
+def _fail(message: str) -> int:
+    print(f'avplug-bench rollouts: error: {message}', file=sys.stderr)
+    return 2
+
+
+def main(args: argparse.Namespace) -> int:
+    if args.rollouts < 1:
+        return _fail(f'--rollouts must be >= 1, got {args.rollouts}')
+    if args.jobs < 0:
+        return _fail(f'--jobs must be >= 0, got {args.jobs}')
+    if args.max_steps < 1:
+        return _fail(f'--max-steps must be >= 1, got {args.max_steps}')
+    if args.scene_file is not None and not Path(args.scene_file).is_file():
+        return _fail(f'--scene-file {args.scene_file!r} is not a readable file')
+    if args.address is not None and args.backend != 'ray':
+        return _fail('--address needs --backend ray')
+    if args.backend == 'ray':
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            return _fail("--backend ray needs the optional 'ray' package (pip install ray); it is not installed")
+    try:
+        configs = build_configs(args)
+    except ValueError as exc:
+        return _fail(str(exc))
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        return _fail(f'cannot create --out {str(out)!r}: {exc.strerror}')
+
+    from sim_bridge.bench.report_table import format_table, plot_boxes, summarize
+
+    t0 = time.monotonic()
+    load_before = os.getloadavg()[0]
+    progress = _Progress(len(configs))
+    try:
+        if args.backend == 'ray':
+            records = run_ray(configs, args.address, progress)
+        else:
+            records = run_local(configs, args.jobs, progress)
+    finally:
+        progress.close()
+    wall_s = time.monotonic() - t0
+    rows = summarize(records)
+    summary = {
+        'configs': rows, 'rollouts_per_config': args.rollouts, 'seed': args.seed, 'jobs': args.jobs,
+        'backend': args.backend, 'scene_file': args.scene_file, 'max_steps': args.max_steps,
+        'detector': args.detector, 'wall_s': round(wall_s, 2), 'cpu_count': os.cpu_count(),
+        'load_avg_1min': [round(load_before, 2), round(os.getloadavg()[0], 2)],
+    }
+    (out / 'results.json').write_text(json.dumps({'rollouts': records, 'summary': summary}, indent=1) + '\n')
+    table = format_table(rows)
+    header = (f'Rollouts: {args.rollouts} per configuration, seed {args.seed}, {args.jobs} jobs ({args.backend}), '
+              f'{wall_s:.0f} s wall, load {load_before:.1f} -> {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs.\n\n')
+    (out / 'table.md').write_text(header + table)
+    plot_boxes(records, 'steps', out / 'steps.png')
+    plot_boxes(records, 'distance_m', out / 'distance.png')
+    print(table)
+
+    def pooled(policy: str, key: str) -> Optional[float]:
+        vals = [r[key] for r in records if r['policy'] == policy and r.get('success')]
+        return float(np.median(vals)) if vals else None
+
+    plan = [t for r in records if r['policy'] == 'avplug' for t in (r.get('plan_ms') or [])]
+    plan_1cm = [t for r in records if r['policy'] == 'avplug' and r.get('resolution_m') is not None
+                and abs(float(r['resolution_m']) - 0.01) < 1e-9 for t in (r.get('plan_ms') or [])]
+    print(json.dumps({
+        'results': str(out / 'results.json'), 'table': str(out / 'table.md'),
+        'configs': len(rows), 'rollouts': len(records), 'wall_s': round(wall_s, 1),
+        'success_rate': {p: (sum(bool(r['success']) for r in records if r['policy'] == p)
+                             / max(1, sum(r['policy'] == p for r in records)))
+                         for p in sorted({r['policy'] for r in records})},
+        'avplug_steps_median': pooled('avplug', 'steps'), 'gridsearch_steps_median': pooled('gridsearch', 'steps'),
+        'avplug_distance_median_m': pooled('avplug', 'distance_m'),
+        'gridsearch_distance_median_m': pooled('gridsearch', 'distance_m'),
+        'avplug_plan_ms_median': float(np.median(plan)) if plan else None,
+        'avplug_plan_ms_median_1cm': float(np.median(plan_1cm)) if plan_1cm else None,
+        'avplug_plan_calls_1cm': len(plan_1cm),
+    }))
+    return 0

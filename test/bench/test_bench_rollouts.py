@@ -1,0 +1,115 @@
+"""`avplug-bench rollouts` end to end on the real simulator and cores (small, cheap configurations).
+
+One module-scoped pair of runs (``--jobs 1`` and ``--jobs 2``, same seed) feeds the reproducibility, table and crash
+tests; rollout index 2 of each run hard-exits its worker through the documented ``--inject-failure`` test hook.
+"""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+try:  # Ray is an optional extra (not in requirements.txt): its backend is tested where it is installed
+    import ray  # noqa: F401
+    HAVE_RAY = True
+except ImportError:
+    HAVE_RAY = False
+
+from sim_bridge.bench.report_table import summarize
+from sim_bridge.inprocess import RolloutConfig, run_rollout_safe
+
+from test_bench_table import assert_rows_match_reference
+
+BENCH = [sys.executable, '-m', 'sim_bridge.bench.cli']  # avplug-bench of whichever venv runs the tests
+TIMING_KEYS = {'plan_ms', 'plan_ms_median', 'wall_s'}  # wall-clock: the only fields allowed to differ
+ARGS = ['--scene', 'tabletop', '--tier', '1', '--policy', 'avplug', '--rollouts', '3', '--seed', '11',
+        '--max-steps', '4', '--inject-failure', '2:exit']
+
+
+def _run_bench(out: Path, *extra: str) -> dict:
+    proc = subprocess.run([*BENCH, 'rollouts', *ARGS, *extra, '--out', str(out)],
+                          capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    last = json.loads(proc.stdout.strip().splitlines()[-1])
+    data = json.loads((out / 'results.json').read_text())
+    return {'stdout': proc.stdout, 'last': last, 'data': data, 'out': out}
+
+
+@pytest.fixture(scope='module')
+def runs(tmp_path_factory):
+    base = tmp_path_factory.mktemp('rollouts')
+    return {jobs: _run_bench(base / f'jobs{jobs}', '--jobs', str(jobs)) for jobs in (1, 2)}
+
+
+def _strip_timing(record: dict) -> dict:
+    return {k: v for k, v in record.items() if k not in TIMING_KEYS and k != 'traceback'}
+
+
+def test_bench_rollouts_reproducible_across_jobs(runs):
+    a, b = runs[1]['data']['rollouts'], runs[2]['data']['rollouts']
+    assert len(a) == len(b) == 3
+    assert [_strip_timing(r) for r in a] == [_strip_timing(r) for r in b]
+    finished = [r for r in a if not str(r['failure'] or '').startswith('crash')]
+    assert len(finished) == 2
+    for r in finished:
+        assert isinstance(r['steps'], int) and 0 <= r['steps'] <= 4
+        assert r['distance_m'] >= 0.0 and r['initial_view'] is not None
+        assert len(r['plan_ms']) >= r['steps']  # one plan per move at least (recovery re-plans add more)
+        assert r['success'] == (r['failure'] is None)
+    # each rollout of a configuration gets its own scene
+    assert len({r['seed'] for r in a}) == 3
+
+
+def test_bench_rollouts_table_equals_reference_on_results_json(runs):
+    for run in runs.values():
+        records = run['data']['rollouts']
+        rows = summarize(records)
+        assert_rows_match_reference(rows, records)
+        assert run['data']['summary']['configs'] == json.loads(json.dumps(rows))
+        table = (run['out'] / 'table.md').read_text()
+        row = rows[0]
+        line = next(ln for ln in table.splitlines() if ln.startswith('| Tabletop | 1 | AVPLUG'))
+        cells = [c.strip() for c in line.strip('|').split('|')]
+        fmt = (lambda v, d: '—' if v is None else f'{v:.{d}f}')
+        assert cells[3:7] == [fmt(row['steps_median'], 1), fmt(row['steps_iqr'], 1),
+                              fmt(row['distance_median_m'], 2), fmt(row['distance_iqr_m'], 2)]
+        assert line in run['stdout']  # the table is printed too
+        for png in ('steps.png', 'distance.png'):
+            assert (run['out'] / png).read_bytes()[:4] == b'\x89PNG'
+
+
+def test_bench_rollouts_dying_worker_is_recorded_not_lost(runs):
+    for run in runs.values():
+        crashed = run['data']['rollouts'][2]
+        assert crashed['index'] == 2 and crashed['success'] is False
+        assert crashed['failure'] == 'crash: worker process died (exit code 86)'
+        assert run['last']['rollouts'] == 3
+
+
+def test_bench_rollout_exception_is_recorded_with_type_and_message():
+    rec = run_rollout_safe(RolloutConfig('tabletop', 1, 'gridsearch', seed=5, index=7, inject_failure='raise'))
+    assert rec['success'] is False and rec['index'] == 7 and rec['seed'] == 5
+    assert rec['failure'] == 'crash: InjectedFailure: injected failure in rollout 7 (test hook)'
+    assert any('InjectedFailure' in line for line in rec['traceback'])
+    bad = run_rollout_safe({'scene': 'tabletop', 'tier': 1, 'policy': 'avplug', 'seed': 1, 'bogus': 3})
+    assert bad['failure'].startswith("crash: ValueError: unknown RolloutConfig fields: ['bogus']")
+
+
+if HAVE_RAY:
+    def test_bench_rollouts_ray_backend_matches_local(runs, tmp_path):
+        ray_run = _run_bench(tmp_path / 'ray', '--backend', 'ray')
+        local = runs[1]['data']['rollouts']
+        got = ray_run['data']['rollouts']
+        assert [_strip_timing(r) for r in got[:2]] == [_strip_timing(r) for r in local[:2]]
+        assert got[2]['success'] is False and got[2]['failure'].startswith('crash: ')  # the dead Ray worker
+else:
+    def test_bench_rollouts_ray_backend_without_ray_is_a_one_line_error(tmp_path):
+        proc = subprocess.run([*BENCH, 'rollouts', '--backend', 'ray', '--out', str(tmp_path / 'o')],
+                              capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 2
+        lines = proc.stderr.strip().splitlines()
+        assert len(lines) == 1 and "needs the optional 'ray' package" in lines[0]
+        assert not (tmp_path / 'o').exists()

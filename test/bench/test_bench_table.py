@@ -1,0 +1,135 @@
+"""Table 4.1 computation (report_table.summarize / format_table) against an independent reference, and the
+`avplug-bench rollouts` argument checks (no simulator needed)."""
+from __future__ import annotations
+
+import statistics
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from sim_bridge.bench.report_table import format_table, plot_boxes, summarize
+
+BENCH = [sys.executable, '-m', 'sim_bridge.bench.cli']  # avplug-bench of the venv running the tests
+
+
+def reference_rows(records: list[dict]) -> dict:
+    """Median / IQR with the standard library (inclusive quartiles = numpy's linear interpolation)."""
+    out = {}
+    for key in sorted({(r['scene'], r['tier'], r['policy']) for r in records}):
+        group = [r for r in records if (r['scene'], r['tier'], r['policy']) == key]
+        ok = [r for r in group if r['success']]
+
+        def med_iqr(values):
+            if not values:
+                return None, None
+            if len(values) == 1:
+                return float(values[0]), 0.0
+            q1, _, q3 = statistics.quantiles(values, n=4, method='inclusive')
+            return statistics.median(values), q3 - q1
+
+        plan = [t for r in group for t in r['plan_ms']]
+        out[key] = {
+            'steps': med_iqr([r['steps'] for r in ok]),
+            'distance': med_iqr([r['distance_m'] for r in ok]),
+            'success_rate': len(ok) / len(group),
+            'plan': statistics.median(plan) if plan else None,
+        }
+    return out
+
+
+def assert_rows_match_reference(rows: list[dict], records: list[dict]) -> None:
+    ref = reference_rows(records)
+    assert {(r['scene'], r['tier'], r['policy']) for r in rows} == set(ref)
+    for row in rows:
+        exp = ref[(row['scene'], row['tier'], row['policy'])]
+        for got, want in ((row['steps_median'], exp['steps'][0]), (row['steps_iqr'], exp['steps'][1]),
+                          (row['distance_median_m'], exp['distance'][0]), (row['distance_iqr_m'], exp['distance'][1]),
+                          (row['plan_ms_median'], exp['plan'])):
+            if want is None:
+                assert got is None
+            else:
+                assert got == pytest.approx(want, rel=1e-12, abs=1e-12)
+        assert row['success_rate'] == pytest.approx(exp['success_rate'])
+
+
+def _synthetic_records(rng: np.random.Generator) -> list[dict]:
+    recs = []
+    for scene in ('tabletop', 'counter'):
+        for tier in (1, 2, 3):
+            for policy in ('avplug', 'gridsearch'):
+                for i in range(int(rng.integers(1, 9))):
+                    success = bool(rng.random() < 0.8)
+                    recs.append({'scene': scene, 'tier': tier, 'policy': policy, 'seed': i, 'success': success,
+                                 'steps': int(rng.integers(0, 40)), 'distance_m': float(rng.uniform(0, 3)),
+                                 'plan_ms': list(rng.uniform(1, 80, int(rng.integers(0, 5)))),
+                                 'failure': None if success else 'no view left: planner status exhausted',
+                                 'extraction_success': bool(rng.random() < 0.9) if success else None,
+                                 'objects_disturbed': int(rng.integers(0, 2)) if success else None,
+                                 'recoveries': int(rng.integers(0, 2))})
+    return recs
+
+
+def test_bench_summarize_matches_reference_on_synthetic_records():
+    recs = _synthetic_records(np.random.default_rng(7))
+    rows = summarize(recs)
+    assert_rows_match_reference(rows, recs)
+    # the seed's order: tabletop before counter, tiers ascending, GridSearch before AVPLUG
+    order = [(r['scene'], r['tier'], r['policy']) for r in rows]
+    assert order[:2] == [('tabletop', 1, 'gridsearch'), ('tabletop', 1, 'avplug')]
+    assert order[-1] == ('counter', 3, 'avplug')
+
+
+def test_bench_summarize_known_values_and_no_success_group():
+    recs = [{'scene': 'tabletop', 'tier': 1, 'policy': 'avplug', 'seed': i, 'success': True, 'steps': s,
+             'distance_m': d, 'plan_ms': [10.0, 30.0], 'failure': None}
+            for i, (s, d) in enumerate([(1, 0.5), (2, 1.0), (3, 2.0), (10, 4.0)])]
+    recs.append({'scene': 'tabletop', 'tier': 1, 'policy': 'avplug', 'seed': 9, 'success': False, 'steps': 212,
+                 'distance_m': 9.0, 'plan_ms': [50.0], 'failure': 'step limit 212 reached'})
+    recs.append({'scene': 'counter', 'tier': 2, 'policy': 'gridsearch', 'seed': 0, 'success': False, 'steps': None,
+                 'distance_m': None, 'plan_ms': [], 'failure': 'crash: RuntimeError: boom'})
+    rows = summarize(recs)
+    row = rows[0]
+    # steps 1, 2, 3, 10 -> median 2.5, P25 1.75, P75 4.75; the failed rollout's 212 steps are excluded
+    assert row['steps_median'] == 2.5 and row['steps_iqr'] == pytest.approx(3.0)
+    assert row['distance_median_m'] == 1.5 and row['distance_iqr_m'] == pytest.approx(1.625)
+    assert row['success_rate'] == pytest.approx(0.8)
+    assert row['plan_ms_median'] == 30.0  # over all 9 plan calls, the failed rollout's included
+    assert row['failures'] == {'step limit 212 reached': 1}
+    crashed = rows[1]
+    assert crashed['steps_median'] is None and crashed['plan_ms_median'] is None
+    assert crashed['failures'] == {'crash: RuntimeError: boom': 1}
+    table = format_table(rows)
+    lines = table.strip().splitlines()
+    assert len(lines) == 4
+    cells = [c.strip() for c in lines[2].strip('|').split('|')]
+    assert cells[:9] == ['Tabletop', '1', 'AVPLUG', '2.5', '3.0', '1.50', '1.62', '80 % (4/5)', '30.0']
+    assert '—' in lines[3]
+
+
+def test_bench_box_plots_are_written(tmp_path):
+    recs = _synthetic_records(np.random.default_rng(3))
+    for metric, name in (('steps', 'steps.png'), ('distance_m', 'distance.png')):
+        plot_boxes(recs, metric, tmp_path / name)
+        data = (tmp_path / name).read_bytes()
+        assert data[:8] == b'\x89PNG\r\n\x1a\n' and len(data) > 5000
+
+
+@pytest.mark.parametrize('argv, needle', [
+    (['--scene', 'kitchen'], "invalid choice: 'kitchen'"),
+    (['--tier', '4'], "invalid choice: '4'"),
+    (['--rollouts', '0'], '--rollouts must be >= 1'),
+    (['--jobs', '-1'], '--jobs must be >= 0'),
+    (['--rollouts', 'many'], "invalid int value: 'many'"),
+    (['--scene-file', '/nonexistent/scene.yaml'], 'is not a readable file'),
+    (['--inject-failure', 'x:boom'], '--inject-failure must be'),
+    (['--address', 'auto'], '--address needs --backend ray'),
+])
+def test_bench_rollouts_bad_arguments_exit_with_one_line(argv, needle, tmp_path):
+    proc = subprocess.run([*BENCH, 'rollouts', *argv, '--out', str(tmp_path / 'o')],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], proc.stderr
+    assert not (tmp_path / 'o' / 'results.json').exists()
