@@ -1,19 +1,29 @@
 """Suction grasp execution in the settled pybullet scene (issue 3, "Grasp execution"; seed Fig. 3.2 (E)).
 
-Tool (``TOOL_PARTS``, in the *grasp frame*: origin at the suction cup's lip, +z = approach direction, axes from the
-no-roll rule of ``avplug_nodes.core.sphere.look_at_pose``): a 15 mm suction cup (Dex-Net 3.0) 20 mm long, a 24 mm
-shaft to 140 mm behind the lip, and the wrist camera body (90 x 30 x 40 mm) on the image-up side of the shaft.
+Tool: ``avplug_nodes.core.suction_grasp.GripperModel`` (``GraspExecutionParams.gripper``), the very model the grasp
+planner sweeps: suction cup, shaft, camera body and wrist flange, coaxial, in the *grasp frame* (origin at the cup's
+lip = the contact, +z = approach direction, +x = the planning camera's +x made perpendicular to the approach, as the
+planner's ``grasp_pose_matrix``; without a camera pose, the no-roll rule of ``avplug_nodes.core.sphere.look_at_pose``).
 
 Sequence:
-1. Approach: the tool moves on the straight line from ``standoff_m`` (0.25 m) behind the contact point to the contact
-   point, in 4 mm steps. At every step pybullet's exact closest-point query tests the tool against every body but the
-   target; any touch -> failure ``'collision: tool touched <name> during approach'``.
+1. Approach: the tool moves on the straight line from ``standoff`` behind the contact point to the contact point.
+   ``standoff``: ``standoff_m`` if set, else (default) the planner's rule: the planning camera's depth of the contact
+   along the approach, max(0, (contact - camera) . approach), so the sim checks exactly the sweep the planner checked;
+   without a camera pose, ``DEFAULT_STANDOFF_M`` (0.25 m).
+   Collision verdict against the *exact* object meshes (not pybullet's convex-hull collision shapes, which are
+   bigger than the rendered mesh of non-convex objects: spray bottle, CFL): every non-target object's mesh surface is
+   sampled on a barycentric grid of ``surface_spacing_m`` (1.5 mm; cached per mesh) and posed; the continuous swept
+   volume of the tool is tested analytically with the planner's kernel (``GripperModel.sweep_hits``), and the first
+   touch along the motion is found by bisection. The fixed bodies (boxes, exact in pybullet) are tested with pybullet's
+   closest-point query at ``approach_step_m`` steps. Any touch -> failure
+   ``'collision: tool touched <name> during approach'`` (the body touched first along the motion).
 2. Seal: a ray along the approach must meet the target within ``contact_tolerance_m`` (10 mm) of the contact point,
    and the angle between the approach and the inward surface normal there must be <= ``seal_tolerance_deg`` (30 deg,
    gqcnn's suction limit, FACTS.md); else failure ``'no seal: ...'``.
 3. Attach: a fixed pybullet constraint (max force ``suction_force_n``) joins the target to the tool.
 4. Lift: the tool rises 0.3 m straight up at ``lift_speed_mps`` while the physics runs (the tool is kinematic: it
-   pushes whatever it sweeps through), then the scene settles for ``hold_s``. The tool touching a fixed body (the
+   pushes whatever it sweeps through; tool-object contacts are enabled only for the objects whose exact mesh the
+   tool's lift sweep touches, so a convex hull alone never gets pushed), then the scene settles for ``hold_s``. The tool touching a fixed body (the
    counter's cabinet) during the lift -> failure ``'collision: ... during lift'``.
 5. Outcome: every other object's displacement (origin moved, metres) and tilt (angle between its initial and final
    z axes, degrees); ``disturbed`` = objects that moved > 1 cm or tilted > 10 deg. Success = the target rose by at
@@ -21,31 +31,29 @@ Sequence:
 """
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field
 from typing import Optional
 
 import numpy as np
 import open3d as o3d
 import pybullet as pb
+import trimesh
 
 from avplug_nodes.core.sphere import look_at_pose
+from avplug_nodes.core.suction_grasp import DEFAULT_GRIPPER, GripperModel, grasp_pose_matrix
 from avplug_nodes.core.types import SuctionGrasp
 from sim_bridge.scene import TIME_STEP_S, Scene, _quat_xyzw
 
-# (shape, half extents or (radius, length), centre in the grasp frame)
-CUP_RADIUS_M = 0.0075
-TOOL_PARTS = (
-    ('cylinder', (CUP_RADIUS_M, 0.020), (0.0, 0.0, -0.010)),
-    ('cylinder', (0.012, 0.120), (0.0, 0.0, -0.080)),
-    ('box', (0.045, 0.015, 0.020), (0.0, -0.030, -0.110)),
-)
+DEFAULT_STANDOFF_M = 0.25  # approach length when the planning camera is unknown
+CUP_RADIUS_M = DEFAULT_GRIPPER.cup_diameter_m / 2.0
 
 
 @dataclass
 class GraspExecutionParams:
-    """Tolerances and motion of a grasp execution (metres, seconds, degrees, newtons)."""
+    """Tolerances and motion of a grasp execution (metres, seconds, degrees, newtons); ``gripper``: the tool."""
 
-    standoff_m: float = 0.25
+    standoff_m: Optional[float] = None  # None: from the planning camera (the planner's rule), see the docstring
     approach_step_m: float = 0.004
     contact_tolerance_m: float = 0.010
     seal_tolerance_deg: float = 30.0
@@ -56,6 +64,8 @@ class GraspExecutionParams:
     moved_limit_m: float = 0.01
     tilt_limit_deg: float = 10.0
     min_lift_fraction: float = 0.9
+    surface_spacing_m: float = 0.0015
+    gripper: GripperModel = DEFAULT_GRIPPER
 
 
 @dataclass
@@ -91,25 +101,110 @@ def grasp_frame(contact_world: np.ndarray, approach_world: np.ndarray) -> np.nda
     return T
 
 
-def _tool_body(client: int) -> int:
-    """A kinematic (mass 0) compound body of the tool parts; moved by resetting its pose."""
+def tool_pose(grasp: SuctionGrasp, T_world_camera: Optional[np.ndarray] = None) -> np.ndarray:
+    """4x4 T_world_grasp of the tool at the contact: the planner's ``grasp_pose_matrix`` (x = the camera's x made
+    perpendicular to the approach) given the planning camera, else ``grasp_frame``. Raises ValueError on a bad
+    approach."""
+    a = np.asarray(grasp.approach_world, dtype=np.float64)
+    n = np.linalg.norm(a)
+    if not np.isfinite(n) or n < 1e-9 or not np.isfinite(np.asarray(grasp.contact_world, dtype=np.float64)).all():
+        raise ValueError('approach direction must be a finite non-zero vector and the contact finite')
+    if T_world_camera is None:
+        return grasp_frame(grasp.contact_world, a)
+    g = SuctionGrasp(np.asarray(grasp.contact_world, dtype=np.float64), a / n, grasp.quality)
+    return grasp_pose_matrix(g, np.asarray(T_world_camera, dtype=np.float64))
+
+
+def _tool_body(client: int, gripper: GripperModel) -> int:
+    """A kinematic (mass 0) compound body of the gripper model's parts (grasp frame); moved by resetting its pose."""
     types, radii, lengths, halves, positions = [], [], [], [], []
-    for kind, dims, centre in TOOL_PARTS:
-        if kind == 'cylinder':
+    for s0, s1, kind, a, b in gripper.shapes():
+        if kind == 0.0:
             types.append(pb.GEOM_CYLINDER)
-            radii.append(dims[0])
-            lengths.append(dims[1])
+            radii.append(float(a))
+            lengths.append(float(s1 - s0))
             halves.append([0.0, 0.0, 0.0])
         else:
             types.append(pb.GEOM_BOX)
             radii.append(0.0)
             lengths.append(0.0)
-            halves.append(list(dims))
-        positions.append(list(centre))
+            halves.append([float(a), float(b), float(s1 - s0) / 2.0])
+        positions.append([0.0, 0.0, -float(s0 + s1) / 2.0])
     shape = pb.createCollisionShapeArray(types, radii=radii, lengths=lengths, halfExtents=halves,
                                          collisionFramePositions=positions, physicsClientId=client)
     body = pb.createMultiBody(0.0, shape, -1, [0.0, 0.0, 10.0], physicsClientId=client)
     return body
+
+
+_SURFACE_CACHE: dict[tuple, np.ndarray] = {}
+
+
+def surface_points(mesh: trimesh.Trimesh, spacing_m: float) -> np.ndarray:
+    """(N, 3) points on ``mesh``'s surface (its own frame): every triangle's barycentric grid with edges of at most
+    ``spacing_m`` (so no surface point is farther than ~``spacing_m`` / sqrt(3) from a sample). Cached per mesh."""
+    v = np.asarray(mesh.vertices, dtype=np.float64)
+    f = np.asarray(mesh.faces, dtype=np.int64)
+    key = (hashlib.blake2b(v.tobytes() + f.tobytes(), digest_size=16).hexdigest(), float(spacing_m))
+    pts = _SURFACE_CACHE.get(key)
+    if pts is not None:
+        return pts
+    A, B, C = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    longest = np.max(np.stack([np.linalg.norm(B - A, axis=1), np.linalg.norm(C - B, axis=1),
+                               np.linalg.norm(A - C, axis=1)]), axis=0)
+    ks = np.maximum(1, np.ceil(longest / spacing_m)).astype(np.int64)
+    out = [v]
+    for k in np.unique(ks):
+        sel = ks == k
+        i, j = np.meshgrid(np.arange(k + 1), np.arange(k + 1), indexing='ij')
+        keep = (i + j) <= k
+        bi, bj = i[keep] / k, j[keep] / k  # (G,) barycentric weights of B and C
+        a_, b_, c_ = A[sel], B[sel], C[sel]
+        out.append((a_[:, None, :] + bi[None, :, None] * (b_ - a_)[:, None, :]
+                    + bj[None, :, None] * (c_ - a_)[:, None, :]).reshape(-1, 3))
+    pts = np.unique(np.round(np.concatenate(out), 7), axis=0)
+    _SURFACE_CACHE[key] = pts
+    return pts
+
+
+def _first_touch_m(q_tool: np.ndarray, gripper: GripperModel, standoff_m: float) -> float:
+    """Largest distance behind the contact (metres) at which the approaching tool touches one of the tool-frame
+    points ``q_tool`` (all of which it does touch somewhere in [0, standoff_m]); bisection to 0.1 mm."""
+    lo, hi = 0.0, float(standoff_m)  # hit over [lo, standoff] is true; find the largest such lo
+    while hi - lo > 1e-4:
+        mid = 0.5 * (lo + hi)
+        shifted = q_tool + np.array([0.0, 0.0, mid])  # the tool at mid behind the contact
+        if gripper.sweep_hits(shifted, (0.0, 0.0, -1.0), standoff_m - mid).any():
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+def _object_approach_hit(scene: Scene, poses: dict, T_contact: np.ndarray, gripper: GripperModel,
+                         standoff_m: float, spacing_m: float) -> tuple[Optional[str], float]:
+    """(name, distance behind the contact of the first touch) of the non-target object the approaching tool touches
+    first (exact mesh surfaces), or (None, -1)."""
+    R, c = T_contact[:3, :3], T_contact[:3, 3]
+    reach = standoff_m + gripper.length_m + gripper.radius_m
+    best, best_s = None, -1.0
+    for o in scene.objects:
+        if o.is_target:
+            continue
+        T = poses[o.name]
+        pts = surface_points(o.mesh, spacing_m) @ T[:3, :3].T + T[:3, 3]
+        q = (pts - c) @ R  # tool frame
+        # cheap cull: only points near the swept cylinder
+        near = (q[:, 2] <= gripper.radius_m) & (q[:, 2] >= -reach) & \
+               (np.einsum('ij,ij->i', q[:, :2], q[:, :2]) <= (gripper.radius_m + 1e-3) ** 2)
+        if not near.any():
+            continue
+        q = q[near]
+        hit = gripper.sweep_hits(q, (0.0, 0.0, -1.0), standoff_m)
+        if hit.any():
+            s = _first_touch_m(q[hit], gripper, standoff_m)
+            if s > best_s:
+                best, best_s = o.name, s
+    return best, best_s
 
 
 def _set_pose(client: int, body: int, T: np.ndarray) -> None:
@@ -128,38 +223,61 @@ def _tilt_deg(R0: np.ndarray, R1: np.ndarray) -> float:
     return float(np.degrees(np.arccos(np.clip(float(R0[:, 2] @ R1[:, 2]), -1.0, 1.0))))
 
 
-def execute_grasp(scene: Scene, grasp: SuctionGrasp,
-                  params: GraspExecutionParams = GraspExecutionParams()) -> GraspExecutionResult:
-    """Run one suction grasp in ``scene`` (modifies it: the target stays attached to the tool afterwards)."""
+def approach_standoff_m(T_contact: np.ndarray, params: GraspExecutionParams,
+                        T_world_camera: Optional[np.ndarray] = None) -> float:
+    """Approach length (metres behind the contact where the tool tip starts): ``params.standoff_m`` if set, else the
+    planner's rule max(0, (contact - camera) . approach) given the planning camera, else ``DEFAULT_STANDOFF_M``."""
+    if params.standoff_m is not None:
+        return float(params.standoff_m)
+    if T_world_camera is None:
+        return DEFAULT_STANDOFF_M
+    cam = np.asarray(T_world_camera, dtype=np.float64)[:3, 3]
+    return max(0.0, float((T_contact[:3, 3] - cam) @ T_contact[:3, 2]))
+
+
+def execute_grasp(scene: Scene, grasp: SuctionGrasp, params: GraspExecutionParams = GraspExecutionParams(),
+                  T_world_camera: Optional[np.ndarray] = None) -> GraspExecutionResult:
+    """Run one suction grasp in ``scene`` (modifies it: the target stays attached to the tool afterwards).
+
+    T_world_camera: 4x4 pose of the camera the grasp was planned from (optical frame): sets the tool's roll and the
+    approach start like the planner's sweep; None -> the no-roll rule and ``DEFAULT_STANDOFF_M``."""
     c = scene.client
     target = scene.target
     try:
-        T_contact = grasp_frame(grasp.contact_world, grasp.approach_world)
+        T_contact = tool_pose(grasp, T_world_camera)
     except ValueError as exc:
         return GraspExecutionResult(False, f'invalid grasp: {exc}')
     approach = T_contact[:3, 2]
     before = scene.object_poses()
-    others = {o.body_id: o.name for o in scene.objects if not o.is_target}
     statics = {b.body_id: b.name for b in scene.static_bodies}
-    obstacles = {**statics, **others}
+    gripper = params.gripper
+    standoff = approach_standoff_m(T_contact, params, T_world_camera)
 
-    tool = _tool_body(c)
+    tool = _tool_body(c, gripper)
     pb.setCollisionFilterPair(tool, target.body_id, -1, -1, 0, physicsClientId=c)
-    trajectory = []
+    T_start = T_contact.copy()
+    T_start[:3, 3] = T_contact[:3, 3] - approach * standoff
+    trajectory = [T_start]
 
-    # 1. approach, kinematically
-    n_steps = max(1, int(np.ceil(params.standoff_m / params.approach_step_m)))
+    # 1. approach, kinematically: objects against their exact meshes (continuous sweep), fixed boxes in pybullet
+    hit, hit_s = _object_approach_hit(scene, before, T_contact, gripper, standoff, params.surface_spacing_m)
+    n_steps = max(1, int(np.ceil(standoff / params.approach_step_m)))
     T = T_contact.copy()
-    for k, s in enumerate(np.linspace(params.standoff_m, 0.0, n_steps + 1)):
+    for s in np.linspace(standoff, 0.0, n_steps + 1):
+        if s < hit_s:
+            break  # an object is touched before this point of the motion
         T[:3, 3] = T_contact[:3, 3] - approach * s
         _set_pose(c, tool, T)
-        if k == 0:
-            trajectory.append(T.copy())
-        hit = _touching(c, tool, obstacles)
-        if hit is not None:
-            trajectory.append(T.copy())
-            return _finish(scene, before, False, f'collision: tool touched {hit} during approach', 0.0, trajectory,
-                           params)
+        static_hit = _touching(c, tool, statics)
+        if static_hit is not None:
+            hit, hit_s = static_hit, float(s)
+            break
+    if hit is not None:
+        T = T_contact.copy()
+        T[:3, 3] = T_contact[:3, 3] - approach * hit_s
+        trajectory.append(T)
+        return _finish(scene, before, False, f'collision: tool touched {hit} during approach', 0.0, trajectory,
+                       params)
     trajectory.append(T_contact.copy())
 
     # 2. seal: the target surface along the approach, near the contact, facing the cup
@@ -188,7 +306,17 @@ def execute_grasp(scene: Scene, grasp: SuctionGrasp,
                               rel_quat, physicsClientId=c)
     pb.changeConstraint(cid, maxForce=params.suction_force_n, physicsClientId=c)
 
-    # 4. lift
+    # 4. lift. The tool only pushes the objects its exact swept volume touches: pybullet contacts with the rest would
+    # come from their convex hulls alone (e.g. the hull filling a spray bottle's neck), not from the objects.
+    up_tool = T_contact[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+    for o in scene.objects:
+        if o.is_target:
+            continue
+        T_o = before[o.name]
+        q = (surface_points(o.mesh, params.surface_spacing_m) @ T_o[:3, :3].T + T_o[:3, 3] - T_contact[:3, 3]) \
+            @ T_contact[:3, :3]
+        if not gripper.sweep_hits(q, up_tool, params.lift_m).any():
+            pb.setCollisionFilterPair(tool, o.body_id, -1, -1, 0, physicsClientId=c)
     z0 = float(before[target.name][2, 3])
     n_lift = max(1, int(np.ceil(params.lift_m / (params.lift_speed_mps * TIME_STEP_S))))
     T = T_contact.copy()

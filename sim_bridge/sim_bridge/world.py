@@ -234,7 +234,7 @@ class SimWorld:
     # --- grasping --------------------------------------------------------------------------------------------------
     def execute_grasp(self, grasp: SuctionGrasp) -> GraspExecutionResult:
         """Execute a suction grasp (see ``grasp_execution``). Changes the scene; ``reset`` for a new episode."""
-        return execute_grasp(self.scene, grasp, self.grasp_params)
+        return execute_grasp(self.scene, grasp, self.grasp_params, self.current_view.pose())  # planned from here
 
 
 def target_mesh() -> trimesh.Trimesh:

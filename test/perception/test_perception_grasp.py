@@ -233,3 +233,24 @@ def test_perception_grasp_bad_input(box_frame):
         planner.plan(box_frame.depth_m[:, :-1], box_frame.target_mask_gt, box_frame.intrinsics, np.eye(4))
     with pytest.raises(ValueError):
         SuctionGraspPlanner(SuctionGraspParams(cup_diameter_m=0.0))
+
+
+def test_perception_grasp_gripper_model_is_one_dataclass_and_sweeps_exactly():
+    from avplug_nodes.core.suction_grasp import DEFAULT_GRIPPER, GripperModel
+
+    p = SuctionGraspParams()
+    assert p.gripper == DEFAULT_GRIPPER and np.array_equal(p.gripper_shapes(), DEFAULT_GRIPPER.shapes())
+    assert SuctionGraspParams(flange_diameter_m=0.05).gripper == GripperModel(flange_diameter_m=0.05)
+    g = DEFAULT_GRIPPER
+    # tool frame: lip at the origin, parts behind it (z < 0); the approach sweep is the tool moving back along -z
+    pts = np.array([[0.0, 0.0, 0.01],                         # in front of the lip: never inside
+                    [0.0, 0.0, -0.01],                        # inside the cup
+                    [0.012, 0.0, -0.01],                      # beside the cup (r 7.5 mm), inside the shaft's radius
+                    [0.045, 0.0, -0.14],                      # inside the camera body (half x 50 mm)
+                    [0.0, 0.045, -0.14],                      # beside it (half y 15 mm)
+                    [0.0, 0.028, -0.27],                      # 15 mm behind the flange's end, inside its radius
+                    [0.0, 0.0, -0.40]])                       # 145 mm behind the flange's end
+    assert g.sweep_hits(pts, (0.0, 0.0, -1.0), 0.0).tolist() == [False, True, False, True, False, False, False]
+    # an approach from 30 mm behind: the flange passed through the point just behind it, nothing else changes
+    assert g.sweep_hits(pts, (0.0, 0.0, -1.0), 0.03).tolist() == [False, True, False, True, False, True, False]
+    assert g.sweep_hits(pts[-1:], (0.0, 0.0, -1.0), 0.15).tolist() == [True]

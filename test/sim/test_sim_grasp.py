@@ -1,8 +1,15 @@
-"""Grasp execution on hand-built scenes: a success, a collision, a toppled neighbour, no seal."""
+"""Grasp execution on hand-built scenes: a success, a collision, a toppled neighbour, no seal; the tool is the
+planner's gripper model, exact-mesh approach sweeps, the roll and the approach start from the planning camera."""
 import numpy as np
+import pybullet as pb
 import pytest
+import trimesh
 
+from avplug_nodes.core.sphere import look_at_pose
+from avplug_nodes.core.suction_grasp import DEFAULT_GRIPPER, SuctionGraspParams, grasp_pose_matrix
 from avplug_nodes.core.types import SuctionGrasp
+from sim_bridge.grasp_execution import (DEFAULT_STANDOFF_M, GraspExecutionParams, approach_standoff_m, execute_grasp,
+                                        surface_points, tool_pose)
 from sim_bridge.scene import SceneConfig
 from sim_bridge.world import SimWorld
 from sim_fixtures import write_box_stl, write_scene_file
@@ -104,3 +111,104 @@ def test_sim_grasp_without_seal_fails(tmp_path):
         assert not r.success and 'no seal' in r.reason
     finally:
         w.close()
+
+
+def _write_arch_stl(folder, name='arch'):
+    """A U: two pillars (y = +-75 mm, 20 mm thick, 180 mm tall) on a base bar (20 mm high): non-convex, its convex
+    hull closes the opening that a horizontal approach along x passes through (and the lift leaves by)."""
+    parts = [trimesh.creation.box(extents=(0.02, 0.02, 0.18), transform=trimesh.transformations.translation_matrix(
+        (0.0, y, 0.09))) for y in (-0.075, 0.075)]
+    parts.append(trimesh.creation.box(extents=(0.02, 0.17, 0.02),
+                                      transform=trimesh.transformations.translation_matrix((0.0, 0.0, 0.01))))
+    path = folder / f'{name}.stl'
+    trimesh.util.concatenate(parts).export(str(path))
+    return path
+
+
+def _side_camera(w, distance_m=0.35):
+    """A camera looking along the side grasp's approach (-x) from ``distance_m`` behind the contact."""
+    g = _side_grasp(w)
+    return look_at_pose(g.contact_world - g.approach_world * distance_m, g.contact_world)
+
+
+def test_sim_grasp_tool_is_the_planners_gripper_model():
+    assert GraspExecutionParams().gripper == SuctionGraspParams().gripper == DEFAULT_GRIPPER
+    shapes = DEFAULT_GRIPPER.shapes()
+    # cup, shaft, camera body, flange: back to back from the lip, 255 mm in all
+    assert shapes.shape == (4, 5) and shapes[0, 0] == 0.0 and shapes[-1, 1] == pytest.approx(DEFAULT_GRIPPER.length_m)
+    assert np.allclose(shapes[1:, 0], shapes[:-1, 1])
+
+
+def test_sim_grasp_approach_through_a_non_convex_gap_is_free(tmp_path):
+    """The approach passes through the U's opening: the exact mesh is clear (its convex hull would not be)."""
+    _write_arch_stl(tmp_path)
+    w = _world(tmp_path, [
+        {'builtin': 'a19_bulb', 'target': True, 'pose': [0.0, 0.0, 0.0]},
+        {'mesh': 'arch.stl', 'name': 'arch', 'pose': [0.12, 0.0, 0.0], 'mass_kg': 0.3},
+    ])
+    try:
+        g = _side_grasp(w)
+        T_cam = _side_camera(w)
+        r = execute_grasp(w.scene, g, GraspExecutionParams(), T_cam)
+        assert r.success, r.reason
+        # the pybullet convex hull of the U does overlap the approach line: only the exact mesh test lets it pass
+        c = w.scene.client
+        hull_hit = pb.rayTest((g.contact_world + [0.3, 0.0, 0.0]).tolist(), (g.contact_world + [0.05, 0, 0]).tolist(),
+                              physicsClientId=c)
+        assert hull_hit[0][0] == next(o.body_id for o in w.scene.objects if o.name == 'arch')
+    finally:
+        w.close()
+
+
+def test_sim_grasp_camera_body_sets_the_roll(tmp_path):
+    """A pillar 40 mm beside the approach line is hit by the 100 mm wide camera body only when the camera's x axis
+    (the body's long side) points at it: the sim takes the tool's roll from the planning camera, as the planner."""
+    write_box_stl(tmp_path, 'post', (0.02, 0.02, 0.30))
+    w = _world(tmp_path, [
+        {'builtin': 'a19_bulb', 'target': True, 'pose': [0.0, 0.0, 0.0]},
+        {'mesh': 'post.stl', 'name': 'post', 'pose': [0.17, 0.045, 0.0], 'mass_kg': 2.0},
+    ])
+    try:
+        g = _side_grasp(w)
+        T_cam = _side_camera(w)  # no-roll rule: camera x is horizontal (world +-y), along the post's offset
+        r = execute_grasp(w.scene, g, GraspExecutionParams(), T_cam)
+        assert not r.success and 'post' in r.reason and 'approach' in r.reason
+        # the same camera rolled by 90 deg about its optical axis: the body's long side is vertical, the post is clear
+        roll = np.eye(4)
+        roll[:3, :3] = [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
+        r = execute_grasp(w.scene, g, GraspExecutionParams(), T_cam @ roll)
+        assert r.success, r.reason
+    finally:
+        w.close()
+
+
+def test_sim_grasp_approach_starts_at_the_camera_like_the_planner(tmp_path):
+    w = _world(tmp_path, [{'builtin': 'a19_bulb', 'target': True, 'pose': [0.0, 0.0, 0.0]}])
+    try:
+        g = _side_grasp(w)
+        T_contact = tool_pose(g, _side_camera(w, 0.42))
+        assert approach_standoff_m(T_contact, GraspExecutionParams(), _side_camera(w, 0.42)) == pytest.approx(0.42)
+        assert approach_standoff_m(T_contact, GraspExecutionParams()) == DEFAULT_STANDOFF_M
+        assert approach_standoff_m(T_contact, GraspExecutionParams(standoff_m=0.1), _side_camera(w)) == 0.1
+        r = execute_grasp(w.scene, g, GraspExecutionParams(), _side_camera(w, 0.42))
+        assert r.success, r.reason
+        assert np.linalg.norm(r.trajectory[0][:3, 3] - g.contact_world) == pytest.approx(0.42)
+        # the planner's tool frame: the same axes
+        assert np.allclose(T_contact, grasp_pose_matrix(g, _side_camera(w, 0.42)))
+    finally:
+        w.close()
+
+
+def test_sim_grasp_surface_points_cover_the_mesh():
+    box = trimesh.creation.box(extents=(0.1, 0.05, 0.02))
+    pts = surface_points(box, 0.002)
+    assert surface_points(box, 0.002) is pts  # cached
+    half = np.array([0.05, 0.025, 0.01])
+    # every point is on the surface (on a face of the box), and no point of the surface is far from one
+    assert np.allclose(np.max(np.abs(pts) / half, axis=1), 1.0)
+    rng = np.random.default_rng(1)
+    probe = rng.uniform(-1.0, 1.0, (2000, 3)) * half
+    axis = rng.integers(0, 3, 2000)
+    probe[np.arange(2000), axis] = np.sign(rng.uniform(-1.0, 1.0, 2000)) * half[axis]
+    d = np.min(np.linalg.norm(probe[:, None, :] - pts[None, :, :], axis=2), axis=1)
+    assert d.max() < 0.002

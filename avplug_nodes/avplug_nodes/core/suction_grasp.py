@@ -33,7 +33,7 @@ candidates were rejected. Steps (every step vectorized over all candidates; only
    Ranking: quality (rounded to 1e-3), then distance to the centroid of the visible target points (Dex-Net 3.0's
    planarity-centroid baseline: among planar patches, prefer central ones).
 
-Gripper model (tool frame: origin at the contact, +z = approach axis, +x = the camera's +x made perpendicular to it;
+Gripper model (``GripperModel``, the one definition ``sim_bridge.grasp_execution`` also builds its tool from; tool frame: origin at the contact, +z = approach axis, +x = the camera's +x made perpendicular to it;
 "s" = distance behind the contact, along -z). The camera sits on the tool with its optical axis on the tool axis:
   * suction cup: cylinder, diameter ``cup_diameter_m`` (15 mm), s in [0, ``cup_length_m`` = 25 mm]
   * tool shaft: cylinder, diameter ``shaft_diameter_m`` (25 mm), next ``shaft_length_m`` (100 mm)
@@ -44,6 +44,7 @@ Gripper model (tool frame: origin at the contact, +z = approach axis, +x = the c
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Optional
 
@@ -64,34 +65,29 @@ CANDIDATE_CODES = ('chosen',) + REJECTION_REASONS
 
 
 @dataclass(frozen=True)
-class SuctionGraspParams:
-    """Thresholds (metres, degrees) of the planner and dimensions of the gripper model (see the module docstring)."""
+class GripperModel:
+    """The suction gripper's collision geometry (metres): the ONE definition the planner's swept-volume checks and
+    the simulator's tool (``sim_bridge.grasp_execution``) both use.
 
-    cup_diameter_m: float = 0.015
-    max_normal_angle_deg: float = 15.0  # psi, for both the pixel normal and the approach axis
-    quality_threshold: float = 0.75  # 0.75 in simulation, 0.8 on the physical robot (seed §4)
-    num_candidates: int = 1000
-    ring_points: int = 32
-    planarity_scale_m: float = 0.004  # q = 1 - rms / scale
-    normal_radius_m: float = 0.004  # half-baseline of the central differences
-    # collision
-    check_collisions: bool = True
-    extraction_m: float = 0.3
-    approach_standoff_m: Optional[float] = None  # None: from the camera's depth of the contact
-    contact_patch_radius_m: float = 0.012
-    collision_stride_px: int = 2
-    # gripper model
+    Tool frame: origin at the cup's lip (the contact), +z = approach axis (tool motion into the surface), +x = the
+    camera's +x made perpendicular to the approach (``grasp_pose_matrix``); s = distance behind the lip, along -z. Coaxial
+    parts, from the lip back: cup (cylinder), shaft (cylinder), camera body (box, x by y, centred on the axis: the
+    camera's optical axis is the tool axis) and wrist flange (cylinder).
+    """
+
+    cup_diameter_m: float = 0.015  # Dex-Net 3.0's cup
     cup_length_m: float = 0.025
     shaft_diameter_m: float = 0.025
     shaft_length_m: float = 0.10
-    camera_body_x_m: float = 0.10
+    camera_body_x_m: float = 0.10  # a RealSense-D435-sized wrist camera, long side along image x
     camera_body_y_m: float = 0.03
     camera_body_depth_m: float = 0.03
-    flange_diameter_m: float = 0.063
+    flange_diameter_m: float = 0.063  # the Fetch tool-flange boss
     flange_length_m: float = 0.10
 
-    def gripper_shapes(self) -> np.ndarray:
-        """(K, 5) float64 rows (s0_m, s1_m, kind, a_m, b_m): kind 0 = cylinder of radius a, 1 = box of half sizes a x b."""
+    def shapes(self) -> np.ndarray:
+        """(K, 5) float64 rows (s0_m, s1_m, kind, a_m, b_m), s0 < s1 behind the lip: kind 0 = cylinder of radius a,
+        1 = box of half sizes a (tool x) by b (tool y)."""
         s = 0.0
         rows = []
         for length, kind, a, b in ((self.cup_length_m, 0, self.cup_diameter_m / 2, 0.0),
@@ -104,14 +100,76 @@ class SuctionGraspParams:
         return np.array(rows, dtype=np.float64).reshape(-1, 5)
 
     @property
-    def gripper_length_m(self) -> float:
+    def length_m(self) -> float:
         return self.cup_length_m + self.shaft_length_m + self.camera_body_depth_m + self.flange_length_m
+
+    @property
+    def radius_m(self) -> float:
+        """Radius of a cylinder about the tool axis that contains every part."""
+        return float(max(self.cup_diameter_m / 2, self.shaft_diameter_m / 2, self.flange_diameter_m / 2,
+                         np.hypot(self.camera_body_x_m / 2, self.camera_body_y_m / 2)))
+
+    def sweep_hits(self, points_tool: np.ndarray, direction_tool: np.ndarray, length_m: float) -> np.ndarray:
+        """(N,) bool: point i (tool frame, metres) lies inside the gripper at some position of its straight motion
+        by t * ``direction_tool`` (tool-frame vector, normally unit; metres per unit t), t in [0, ``length_m``],
+        starting from the tool frame's pose. Exact and analytic (the planner's own kernel, ``_interval_hit``).
+        The approach from ``s`` behind the contact to the contact is the same volume as the tool posed at the
+        contact moving back: ``direction_tool = (0, 0, -1)``, ``length_m = s``."""
+        q = np.ascontiguousarray(np.asarray(points_tool, dtype=np.float64).reshape(-1, 3))
+        w = np.asarray(direction_tool, dtype=np.float64).reshape(3)
+        return _points_in_sweep(q, float(w[0]), float(w[1]), float(w[2]), float(length_m), self.shapes())
+
+
+DEFAULT_GRIPPER = GripperModel()
+
+
+@dataclass(frozen=True)
+class SuctionGraspParams:
+    """Thresholds (metres, degrees) of the planner and dimensions of the gripper model (see the module docstring).
+
+    The gripper fields are flat (one ROS parameter each) with their defaults from ``GripperModel``; ``gripper``
+    gives them back as the ``GripperModel`` the simulator also uses."""
+
+    cup_diameter_m: float = DEFAULT_GRIPPER.cup_diameter_m
+    max_normal_angle_deg: float = 15.0  # psi, for both the pixel normal and the approach axis
+    quality_threshold: float = 0.75  # 0.75 in simulation, 0.8 on the physical robot (seed §4)
+    num_candidates: int = 1000
+    ring_points: int = 32
+    planarity_scale_m: float = 0.004  # q = 1 - rms / scale
+    normal_radius_m: float = 0.004  # half-baseline of the central differences
+    # collision
+    check_collisions: bool = True
+    extraction_m: float = 0.3
+    approach_standoff_m: Optional[float] = None  # None: from the camera's depth of the contact
+    contact_patch_radius_m: float = 0.012
+    collision_stride_px: int = 2
+    # gripper model (defaults: GripperModel)
+    cup_length_m: float = DEFAULT_GRIPPER.cup_length_m
+    shaft_diameter_m: float = DEFAULT_GRIPPER.shaft_diameter_m
+    shaft_length_m: float = DEFAULT_GRIPPER.shaft_length_m
+    camera_body_x_m: float = DEFAULT_GRIPPER.camera_body_x_m
+    camera_body_y_m: float = DEFAULT_GRIPPER.camera_body_y_m
+    camera_body_depth_m: float = DEFAULT_GRIPPER.camera_body_depth_m
+    flange_diameter_m: float = DEFAULT_GRIPPER.flange_diameter_m
+    flange_length_m: float = DEFAULT_GRIPPER.flange_length_m
+
+    @property
+    def gripper(self) -> GripperModel:
+        """The gripper fields as a ``GripperModel``."""
+        return GripperModel(**{f.name: getattr(self, f.name) for f in dataclasses.fields(GripperModel)})
+
+    def gripper_shapes(self) -> np.ndarray:
+        """``GripperModel.shapes`` of ``gripper``."""
+        return self.gripper.shapes()
+
+    @property
+    def gripper_length_m(self) -> float:
+        return self.gripper.length_m
 
     @property
     def gripper_radius_m(self) -> float:
         """Radius of a cylinder that contains every shape of the gripper model."""
-        return float(max(self.cup_diameter_m / 2, self.shaft_diameter_m / 2, self.flange_diameter_m / 2,
-                         np.hypot(self.camera_body_x_m / 2, self.camera_body_y_m / 2)))
+        return self.gripper.radius_m
 
 
 @dataclass
@@ -185,6 +243,16 @@ def _interval_hit(q0: float, q1: float, q2: float, w0: float, w1: float, w2: flo
         if lo <= hi:
             return True
     return False
+
+
+@numba.njit(cache=True)
+def _points_in_sweep(points: np.ndarray, w0: float, w1: float, w2: float, length: float,
+                     shapes: np.ndarray) -> np.ndarray:
+    """(N,) bool ``_interval_hit`` of every (N, 3) tool-frame point."""
+    out = np.zeros(points.shape[0], dtype=np.bool_)
+    for i in range(points.shape[0]):
+        out[i] = _interval_hit(points[i, 0], points[i, 1], points[i, 2], w0, w1, w2, length, shapes)
+    return out
 
 
 @numba.njit(cache=True)
