@@ -1,12 +1,21 @@
 """QoS profiles of the AVPLUG graph (the one module of this package that imports ``rclpy``, for ``rclpy.qos``).
 
-* ``SENSOR_DATA_QOS`` — camera streams (images, camera info, clouds, camera pose): best effort, keep last 5, volatile,
-  the same as rclpy's ``qos_profile_sensor_data``. A late frame is worth less than the next one.
+* ``SENSOR_DATA_QOS`` — what the nodes SUBSCRIBE to camera streams with (images, camera info, clouds, camera pose):
+  best effort, keep last 5, volatile, the same as rclpy's ``qos_profile_sensor_data`` (issue 2: sensor-data QoS on the
+  subscriber side). A late frame is worth less than the next one.
+* ``CAMERA_PUBLISHER_QOS`` — what sim_bridge (a camera driver) PUBLISHES camera streams with: reliable, keep last 5,
+  volatile. A reliable writer matches the nodes' best-effort readers (they stay best effort) and lets a reliable
+  reader — the bag recorder, which subscribes with the QoS each publisher offers, as rosbag2 does — get every frame.
 * ``LATCHED_QOS`` — maps, plans, chosen views, status: reliable, transient local, keep last 1, so a subscriber that
   joins late (RViz, a test) still gets the latest value.
 * ``RELIABLE_QOS`` — everything else that must not be dropped: reliable, volatile, keep last 10.
 
-A best-effort publisher does not match a reliable subscriber; subscribe to camera topics with ``SENSOR_DATA_QOS``.
+TARGET_POINTS_TOPIC is latched (``LATCHED_QOS`` on both sides): the detector publishes each frame's points once, and a
+restarted view_planner gets the current frame's points from the detector's history.
+
+A best-effort publisher does not match a reliable subscriber, and a volatile publisher does not match a transient
+local one: publish and subscribe every topic with ``qos_for_topic`` (camera topics: ``SENSOR_DATA_QOS`` readers,
+``CAMERA_PUBLISHER_QOS`` writers).
 """
 from __future__ import annotations
 
@@ -20,8 +29,11 @@ LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=R
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 RELIABLE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.VOLATILE)
+CAMERA_PUBLISHER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.RELIABLE,
+                                  durability=DurabilityPolicy.VOLATILE)
 
-# The profile of every topic of names.py (looked up by name so a missing constant does not break the import).
+# The (subscriber-side) profile of every topic of names.py (looked up by name so a missing constant does not break
+# the import). Camera topics are published with CAMERA_PUBLISHER_QOS (see the module docstring).
 _TOPIC_PROFILES = {
     'COLOR_IMAGE_TOPIC': SENSOR_DATA_QOS,
     'DEPTH_IMAGE_TOPIC': SENSOR_DATA_QOS,
@@ -31,7 +43,7 @@ _TOPIC_PROFILES = {
     'JOINT_STATES_TOPIC': SENSOR_DATA_QOS,
     'SIM_TARGET_MASK_TOPIC': SENSOR_DATA_QOS,
     'TARGET_MASK_TOPIC': SENSOR_DATA_QOS,
-    'TARGET_POINTS_TOPIC': SENSOR_DATA_QOS,
+    'TARGET_POINTS_TOPIC': LATCHED_QOS,  # each frame's points once; a restarted planner gets the current ones
     'SUPPORT_PLANE_TOPIC': LATCHED_QOS,
     'OCCUPIED_VOXELS_TOPIC': LATCHED_QOS,
     'VOXEL_MAP_TOPIC': LATCHED_QOS,

@@ -8,6 +8,13 @@ The state machine itself is ``run_episode`` (ROS-free); this node only moves dat
   planning time from the planner's answer or PLAN_TIME_TOPIC.
 * reset map: MAP_RESET_SERVICE (Trigger); move: the sim's move service (GetPlan; empty Path = refused);
   execute grasp: the sim's execute-grasp service + its JSON result topic.
+* map resolution (seed §4, parameter ``resolution_rule``: ``seed`` | ``fixed``): with ``seed``, after the episode's
+  first observation the executive knows whether the target is visible and sets the mapper's ``resolution_m``
+  (``view_planner.choose_resolution``: ``resolution_full_m`` 1 cm when fully occluded, ``resolution_partial_m`` 3 cm
+  otherwise) through the standard ``/<mapper_node>/set_parameters`` service; the mapper rebuilds its map with the
+  episode's clouds, and the executive waits for the support plane of the new resolution. Every plan request then
+  carries that resolution in GetPlan's ``tolerance`` so the planner waits for a map of it. ``fixed``: the mapper's
+  own ``resolution_m`` (YAML), requests carry 0 (any map).
 Every wait is bounded (parameters ``*_timeout_s``), service calls are retried (``service_retries``) and a vanished
 service is waited for again up to ``service_wait_s`` — a restarted view_planner is ridden through.
 
@@ -31,6 +38,8 @@ from nav_msgs.msg import OccupancyGrid
 from nav_msgs.srv import GetPlan
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rcl_interfaces.srv import SetParameters
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Float64, String
 from std_srvs.srv import Trigger
@@ -40,12 +49,14 @@ from avplug_msgs_py import grasp_msgs, plan_msgs, sim_msgs
 from avplug_msgs_py.errors import MessageDecodeError
 from avplug_msgs_py.point_cloud2 import cloud_to_xyz
 from avplug_msgs_py.pose import pose_stamped_to_matrix
-from avplug_msgs_py.qos import LATCHED_QOS, RELIABLE_QOS, SENSOR_DATA_QOS
+from avplug_msgs_py.qos import LATCHED_QOS, RELIABLE_QOS, SENSOR_DATA_QOS, qos_for_topic
 from avplug_msgs_py.stamps import ns_to_stamp, stamp_to_ns
 from avplug_msgs_py.status import json_to_string_msg, string_msg_to_json
 from avplug_nodes.core.episode import (DEFAULT_MAX_STEPS, EpisodeResult, MoveOutcome, Observation, run_episode)
 from avplug_nodes.core.sphere import SCENE_SPHERES, View
 from avplug_nodes.core.types import GraspPlanResult, SuctionGrasp, ViewPlan
+
+RESOLUTION_RULES = ('seed', 'fixed')
 
 # --- the wire conventions the executive reads and writes (each owner's codec module documents its own) ------------
 class xm:  # noqa: N801 — a namespace of adapters, one per payload
@@ -112,6 +123,19 @@ class ArmExecutive(Node):
         self.plan_view_recaptures = int(p('plan_view_recaptures', 2).value)
         self.max_move_attempts = int(p('max_move_attempts', 2).value)
         self.linger_s = float(p('linger_s', 0.5).value)  # keep the final status up a little for late subscribers
+        self.resolution_rule = str(p('resolution_rule', 'seed').value)
+        from avplug_nodes.core.view_planner import AvplugParams
+        d = AvplugParams()
+        self.resolution_full_m = float(p('resolution_full_m', d.resolution_full_m).value)
+        self.resolution_partial_m = float(p('resolution_partial_m', d.resolution_partial_m).value)
+        self.mapper_node = str(p('mapper_node', 'octree_mapper').value).strip('/')
+        if self.resolution_rule not in RESOLUTION_RULES:
+            raise ValueError(f'parameter resolution_rule: expected one of {RESOLUTION_RULES}, '
+                             f'got {self.resolution_rule!r}')
+        if not (self.resolution_full_m > 0 and self.resolution_partial_m > 0):
+            raise ValueError('parameters resolution_full_m and resolution_partial_m must be > 0 (m)')
+        self._resolution_m: Optional[float] = None  # what the seed rule set for this episode (None: not yet / fixed)
+        self._resolution_pending = False
         if self.scene not in SCENE_SPHERES:
             raise ValueError(f'parameter scene: expected one of {sorted(SCENE_SPHERES)}, got {self.scene!r}')
         self.sphere = SCENE_SPHERES[self.scene]
@@ -124,6 +148,7 @@ class ArmExecutive(Node):
         self._pose_T: Optional[np.ndarray] = None
         self._pose_by_stamp: dict[int, np.ndarray] = {}
         self._support_stamp_ns: Optional[int] = None
+        self._support_resolution_m: Optional[float] = None
         self._target_points: dict[int, int] = {}  # stamp -> number of points
         self._plan_times_ms: list[tuple[float, float]] = []  # (receive monotonic s, ms)
         self._grasp_results: list[dict] = []
@@ -134,7 +159,8 @@ class ArmExecutive(Node):
 
         self.create_subscription(PoseStamped, names.CAMERA_POSE_TOPIC, self._on_pose, SENSOR_DATA_QOS)
         self.create_subscription(OccupancyGrid, names.SUPPORT_PLANE_TOPIC, self._on_support, LATCHED_QOS)
-        self.create_subscription(PointCloud2, names.TARGET_POINTS_TOPIC, self._on_target_points, SENSOR_DATA_QOS)
+        self.create_subscription(PointCloud2, names.TARGET_POINTS_TOPIC, self._on_target_points,
+                                 qos_for_topic(names.TARGET_POINTS_TOPIC))
         self.create_subscription(Float64, names.PLAN_TIME_TOPIC, self._on_plan_time, RELIABLE_QOS)
         self.create_subscription(String, names.PLANNER_STATUS_TOPIC, self._on_planner_status, LATCHED_QOS)
         self.create_subscription(String, names.SIM_GRASP_RESULT_TOPIC, self._on_grasp_result, LATCHED_QOS)
@@ -147,6 +173,7 @@ class ArmExecutive(Node):
         self._move_cli = self.create_client(GetPlan, names.SIM_MOVE_CAMERA_SERVICE)
         self._exec_cli = self.create_client(GetPlan, names.SIM_EXECUTE_GRASP_SERVICE)
         self._scene_reset_cli = self.create_client(Trigger, names.SIM_RESET_SCENE_SERVICE)
+        self._mapper_params_cli = self.create_client(SetParameters, f'/{self.mapper_node}/set_parameters')
         self._publish_status()
 
     # --- subscriptions (a malformed message: one warning, dropped) -------------------------------------------
@@ -164,6 +191,7 @@ class ArmExecutive(Node):
     def _on_support(self, msg: OccupancyGrid) -> None:
         try:
             self._support_stamp_ns = stamp_to_ns(msg.header.stamp)
+            self._support_resolution_m = float(msg.info.resolution)
         except MessageDecodeError as exc:
             self.get_logger().warning(f'{names.SUPPORT_PLANE_TOPIC}: dropped OccupancyGrid with a bad stamp: {exc}')
 
@@ -225,8 +253,12 @@ class ArmExecutive(Node):
         raise TimeoutError(f'{what}: {client.srv_name} did not answer within {timeout_s:g} s, {attempts} attempts')
 
     # --- EpisodeIO ------------------------------------------------------------------------------------------
-    def _graph_ready(self) -> bool:
+    def _episode_clients(self) -> tuple:
         clients = (self._grasp_cli, self._view_cli, self._planner_reset_cli, self._map_reset_cli, self._move_cli)
+        return clients + ((self._mapper_params_cli,) if self.resolution_rule == 'seed' else ())
+
+    def _graph_ready(self) -> bool:
+        clients = self._episode_clients()
         return (all(c.service_is_ready() for c in clients) and self._pose_stamp_ns is not None
                 and self.count_publishers(names.TARGET_POINTS_TOPIC) > 0
                 and self.count_publishers(names.SUPPORT_PLANE_TOPIC) > 0)
@@ -244,8 +276,7 @@ class ArmExecutive(Node):
         self.get_logger().info(f'arm_executive: waiting up to {self.startup_timeout_s:g} s for the graph '
                                f'(policy={self.policy} scene={self.scene} tier={self.tier} seed={self.seed})')
         if not self.spin_until(self._graph_ready, self.startup_timeout_s):
-            missing = [c.srv_name for c in (self._grasp_cli, self._view_cli, self._planner_reset_cli,
-                                            self._map_reset_cli, self._move_cli) if not c.service_is_ready()]
+            missing = [c.srv_name for c in self._episode_clients() if not c.service_is_ready()]
             if self._pose_stamp_ns is None:
                 missing.append(names.CAMERA_POSE_TOPIC)
             for topic in (names.TARGET_POINTS_TOPIC, names.SUPPORT_PLANE_TOPIC):
@@ -254,6 +285,8 @@ class ArmExecutive(Node):
             raise TimeoutError(f'graph not up within {self.startup_timeout_s:g} s: missing {", ".join(missing)}')
         self._latest_stamp_ns = self._pose_stamp_ns
         self.get_logger().info(f'arm_executive: graph up, current frame {self._latest_stamp_ns}')
+        self._resolution_m = None
+        self._resolution_pending = self.resolution_rule == 'seed'
         resp = self._call(self._planner_reset_cli, Trigger.Request(), self.reset_timeout_s, 'reset view planner')
         if not resp.success:
             raise RuntimeError(f'view planner reset refused: {resp.message}')
@@ -287,8 +320,37 @@ class ArmExecutive(Node):
                                       f'{self.target_points_timeout_s:g} s; continuing (the grasp planner decides)')
         self.spin_until(lambda: stamp in self._pose_by_stamp, 2.0)
         T = self._pose_by_stamp.get(stamp, self._pose_T)
+        if self._resolution_pending:  # the episode's first observation: the seed's resolution rule
+            self._apply_resolution(n_points > 0, stamp)
+        info = {'target_points_seen': got_points}
+        if self._resolution_m is not None:
+            info['resolution_m'] = self._resolution_m
         return Observation(stamp_ns=int(stamp), view=View.from_pose(T), target_visible=n_points > 0,
-                           num_target_points=int(n_points), info={'target_points_seen': got_points})
+                           num_target_points=int(n_points), info=info)
+
+    def _apply_resolution(self, target_visible: bool, stamp: int) -> None:
+        """Seed §4: set the mapper's resolution for this episode and wait until its map has it (bounded)."""
+        from avplug_nodes.core.view_planner import AvplugParams, choose_resolution
+
+        res = float(choose_resolution(target_visible, AvplugParams(resolution_full_m=self.resolution_full_m,
+                                                                   resolution_partial_m=self.resolution_partial_m)))
+        req = SetParameters.Request()
+        req.parameters = [Parameter('resolution_m', Parameter.Type.DOUBLE, res).to_parameter_msg()]
+        resp = self._call(self._mapper_params_cli, req, self.observe_timeout_s, 'set map resolution')
+        if not resp.results or not resp.results[0].successful:
+            reason = resp.results[0].reason if resp.results else 'no result'
+            raise RuntimeError(f'set map resolution {res} m: the mapper refused: {reason}')
+        if not self.spin_until(lambda: self._support_resolution_m is not None
+                               and abs(self._support_resolution_m - res) <= 1e-6
+                               and self._support_stamp_ns is not None and self._support_stamp_ns >= stamp,
+                               self.observe_timeout_s):
+            raise TimeoutError(f'no {names.SUPPORT_PLANE_TOPIC} at {res * 100:.1f} cm for frame {stamp} within '
+                               f'{self.observe_timeout_s:g} s (latest at {self._support_resolution_m} m)')
+        self._resolution_m = res
+        self._resolution_pending = False
+        self._status['resolution_m'] = res
+        self.get_logger().info(f'map resolution {res * 100:.1f} cm (seed rule: target '
+                               f'{"visible" if target_visible else "fully occluded"} in frame {stamp})')
 
     def plan_grasp(self) -> GraspPlanResult:
         """Ask until the answer is for the latest frame (the planner pairs frames itself), up to stale_timeout_s."""
@@ -322,6 +384,7 @@ class ArmExecutive(Node):
 
     def _plan_view_once(self) -> ViewPlan:
         req = plan_msgs.make_plan_request(self._current_T(), int(self._latest_stamp_ns or 0))
+        req.tolerance = float(self._resolution_m or 0.0)  # the planner waits for a map of this resolution (0: any)
         t_call = time.monotonic()
         resp = self._call(self._view_cli, req, self.plan_view_timeout_s, 'plan view')
         views = plan_msgs.path_to_views(resp.plan)
@@ -394,7 +457,8 @@ class ArmExecutive(Node):
         """The CONTRACT result fields plus the episode's details."""
         d = res.to_dict() if res is not None else {'success': False, 'steps': 0, 'distance_m': 0.0, 'plan_ms': [],
                                                    'plan_ms_median': None, 'failure': failure}
-        d.update({'scene': self.scene, 'tier': self.tier, 'seed': self.seed, 'policy': self.policy})
+        d.update({'scene': self.scene, 'tier': self.tier, 'seed': self.seed, 'policy': self.policy,
+                  'resolution_rule': self.resolution_rule, 'resolution_m': self._resolution_m})
         return d
 
     def run(self) -> int:

@@ -14,6 +14,17 @@ z), OCCUPIED_VOXELS_TOPIC (PointCloud2 of occupied voxel centres, world) and VOX
 inserted cloud, so a planner waiting for a newer frame keeps waiting.
 
 Services: MAP_RESET_SERVICE (std_srvs/Trigger), GET_SUPPORT_PLANE_SERVICE (nav_msgs/GetMap, the current slice).
+
+Resolution (seed §4: 1 cm when the target starts fully occluded, 3 cm otherwise): the parameter ``resolution_m`` may
+be changed at run time (``ros2 param set`` / the standard ``~/set_parameters`` service; arm_executive does it after an
+episode's first observation). The change rebuilds the map at the new resolution and re-inserts, in order, the clouds
+inserted since the last reset (at most ``max_replay_clouds``; older ones are lost, with one warning), then republishes
+the maps with the last inserted stamp — all before the set_parameters call answers. The voxel map is published first,
+then the support plane, so a client that waits for the support plane's new resolution knows the voxel map is out.
+A value that is not a positive number is rejected (the parameter keeps its value).
+
+At start-up the numba kernels (insertion, ray casting, reset) are run once on a throwaway map, so the first frame is
+not delayed by loading or compiling them.
 Bad input (no x/y/z float32 fields, unexpected frame, no pose within the tolerance, a malformed pose) is dropped with
 one warning naming the problem; NaN/inf points are dropped; an empty cloud is a no-op.
 """
@@ -29,6 +40,7 @@ import rclpy
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import OccupancyGrid
 from nav_msgs.srv import GetMap
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -70,6 +82,7 @@ class OctreeMapper(Node):
         resolution_m = float(p('resolution_m', 0.01).value)
         bounds_min_m = [float(v) for v in p('bounds_min_m', [-0.3, -0.3, -0.03]).value]
         bounds_max_m = [float(v) for v in p('bounds_max_m', [0.3, 0.3, 0.6]).value]
+        self.max_replay_clouds = int(p('max_replay_clouds', 32).value)
         kwargs = dict(bounds_min_m=bounds_min_m, bounds_max_m=bounds_max_m, resolution_m=resolution_m,
                       max_range_m=float(p('max_range_m', 2.0).value), prob_hit=float(p('prob_hit', 0.7).value),
                       prob_miss=float(p('prob_miss', 0.4).value), clamp_min=float(p('clamp_min', 0.12).value),
@@ -78,10 +91,21 @@ class OctreeMapper(Node):
         self.pose_tolerance_s = float(p('pose_tolerance_s', 0.01).value)
         self.pose_wait_s = float(p('pose_wait_s', 1.0).value)
         self.max_pending = int(p('max_pending_clouds', 4).value)
-        if not (self.pose_tolerance_s >= 0 and self.pose_wait_s >= 0 and self.max_pending >= 1):
-            raise ValueError('parameters pose_tolerance_s, pose_wait_s must be >= 0 and max_pending_clouds >= 1')
+        if not (self.pose_tolerance_s >= 0 and self.pose_wait_s >= 0 and self.max_pending >= 1
+                and self.max_replay_clouds >= 0):
+            raise ValueError('parameters pose_tolerance_s, pose_wait_s must be >= 0, max_pending_clouds >= 1 and '
+                             'max_replay_clouds >= 0')
+        if not (np.isfinite(resolution_m) and resolution_m > 0):
+            raise ValueError(f'parameter resolution_m must be a positive number (m), got {resolution_m}')
+        self._map_kwargs = kwargs
         self.map = make_map(self.backend, **kwargs)
         self._warm_up(kwargs)
+        # (points_world float32 (N,3), camera origin world (3,)) of every insertion since the last reset, oldest first:
+        # what a resolution change re-inserts
+        self._since_reset: deque = deque(maxlen=max(1, self.max_replay_clouds))
+        self._since_reset_total = 0
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
 
         self._poses: deque = deque(maxlen=_POSE_BUFFER)  # (stamp_ns, T_world_camera)
         self._pending: deque = deque()  # (stamp_ns, points (N,3) float32, frame_id, arrival monotonic s)
@@ -106,9 +130,19 @@ class OctreeMapper(Node):
         t0 = time.perf_counter()
         scratch = make_map(self.backend, **kwargs)
         centre = 0.5 * (np.asarray(kwargs['bounds_min_m']) + np.asarray(kwargs['bounds_max_m']))
-        scratch.insert_scan(np.array([centre], dtype=np.float32), centre + [0.0, 0.0, 0.05])
+        # a tiny synthetic scan: a 5 x 5 patch of returns 5 cm below the camera
+        offsets = np.stack(np.meshgrid(np.linspace(-0.02, 0.02, 5), np.linspace(-0.02, 0.02, 5)), -1).reshape(-1, 2)
+        scan = np.column_stack([centre[0] + offsets[:, 0], centre[1] + offsets[:, 1],
+                                np.full(len(offsets), centre[2])]).astype(np.float32)
+        origin = centre + [0.0, 0.0, 0.05]
+        scratch.insert_scan(scan, origin)
         scratch.support_plane_slice()
         scratch.occupied_centers()
+        scratch.to_states()
+        dirs = scan.astype(np.float64) - origin
+        scratch.raycast(np.repeat(origin[None, :], len(dirs), axis=0),
+                        dirs / np.linalg.norm(dirs, axis=1, keepdims=True), np.full(len(dirs), 0.1))
+        scratch.reset()
         self.get_logger().debug(f'map kernels warm in {1e3 * (time.perf_counter() - t0):.0f} ms')
 
     # ------------------------------------------------------------------------------------------------ inputs
@@ -193,6 +227,9 @@ class OctreeMapper(Node):
         t0 = time.perf_counter()
         pts_world = points if frame == names.WORLD_FRAME else transform_points(T_world_camera, points)
         self.map.insert_scan(pts_world, T_world_camera[:3, 3])
+        if self.max_replay_clouds > 0:
+            self._since_reset.append((np.asarray(pts_world, dtype=np.float32), np.array(T_world_camera[:3, 3])))
+        self._since_reset_total += 1
         self._remember(stamp)
         self._last_stamp_ns = stamp
         self.insert_count += 1
@@ -207,14 +244,55 @@ class OctreeMapper(Node):
                                        (sl.origin_xy[0], sl.origin_xy[1], sl.z_m), names.WORLD_FRAME, stamp)
 
     def _publish(self, stamp: int) -> None:
-        self.slice_pub.publish(self._slice_msg(stamp))
-        self.occupied_pub.publish(xyz_to_cloud(self.map.occupied_centers(), names.WORLD_FRAME, stamp))
+        # the voxel map (the planner's input) first: a client that saw the support plane knows it went out before
         self.voxels_pub.publish(voxel_grid.voxel_grid_to_cloud(self.map.to_states(), self.map.origin_m,
                                                                self.map.resolution_m, stamp, names.WORLD_FRAME))
+        self.occupied_pub.publish(xyz_to_cloud(self.map.occupied_centers(), names.WORLD_FRAME, stamp))
+        self.slice_pub.publish(self._slice_msg(stamp))
+
+    # ------------------------------------------------------------------------------------------------ parameters
+    def _validate_parameters(self, params: list) -> SetParametersResult:
+        for prm in params:
+            if prm.name == 'resolution_m':
+                try:
+                    value = float(prm.value)
+                except (TypeError, ValueError):
+                    return SetParametersResult(successful=False,
+                                               reason=f'resolution_m must be a number (m), got {prm.value!r}')
+                if not (np.isfinite(value) and value > 0):
+                    return SetParametersResult(successful=False,
+                                               reason=f'resolution_m must be a positive number (m), got {value}')
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, params: list) -> None:
+        for prm in params:
+            if prm.name == 'resolution_m':
+                self.set_resolution(float(prm.value))
+
+    def set_resolution(self, resolution_m: float) -> None:
+        """Rebuild the map at ``resolution_m`` (m) with the clouds inserted since the last reset; republish."""
+        if abs(resolution_m - float(self.map.resolution_m)) < 1e-12:
+            return
+        t0 = time.perf_counter()
+        self._map_kwargs = dict(self._map_kwargs, resolution_m=resolution_m)
+        self.map = make_map(self.backend, **self._map_kwargs)
+        for pts_world, origin in self._since_reset:
+            self.map.insert_scan(pts_world, origin)
+        lost = self._since_reset_total - len(self._since_reset)
+        if lost > 0:
+            self.get_logger().warning(f'resolution change: {lost} of the {self._since_reset_total} clouds inserted '
+                                      f'since the last reset are not kept (max_replay_clouds '
+                                      f'{self.max_replay_clouds}); the rebuilt map lacks them')
+        self._publish(self._last_stamp_ns)
+        self.get_logger().info(f'map rebuilt at {resolution_m * 100:.1f} cm ({"x".join(map(str, self.map.shape))} '
+                               f'voxels) with {len(self._since_reset)} clouds in '
+                               f'{1e3 * (time.perf_counter() - t0):.0f} ms')
 
     # ------------------------------------------------------------------------------------------------ services
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         self.map.reset()
+        self._since_reset.clear()
+        self._since_reset_total = 0
         self._publish(self._last_stamp_ns)
         response.success = True
         response.message = f'map reset: every voxel unknown (last inserted stamp {self._last_stamp_ns})'

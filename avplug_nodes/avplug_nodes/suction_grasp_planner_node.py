@@ -32,6 +32,7 @@ from visualization_msgs.msg import MarkerArray
 
 from avplug_msgs_py import grasp_msgs, names
 from avplug_msgs_py.camera_info import camera_info_to_intrinsics
+from avplug_msgs_py.camera_model import CameraIntrinsics
 from avplug_msgs_py.errors import MessageDecodeError
 from avplug_msgs_py.image import image_to_array, image_to_depth_m
 from avplug_msgs_py.pose import pose_stamped_to_matrix
@@ -81,9 +82,30 @@ class SuctionGraspPlannerNode(Node):
         self.create_subscription(CameraInfo, names.DEPTH_CAMERA_INFO_TOPIC, self._on_info, SENSOR_DATA_QOS)
         self.create_subscription(PoseStamped, names.CAMERA_POSE_TOPIC, self._on_pose, SENSOR_DATA_QOS)
         self.create_subscription(Image, names.TARGET_MASK_TOPIC, self._on_mask, SENSOR_DATA_QOS)
+        warm_ms = self._warm_up()  # before the service exists: the executive sees it only once it is warm
         self.create_service(Trigger, names.PLAN_GRASP_SERVICE, self._on_plan)
-        self.get_logger().info(f'suction_grasp_planner ready (cup {self.params.cup_diameter_m * 1e3:.1f} mm, '
+        self.get_logger().info(f'suction_grasp_planner ready (warm-up {warm_ms:.0f} ms, '
+                               f'cup {self.params.cup_diameter_m * 1e3:.1f} mm, '
                                f'q >= {self.params.quality_threshold}, psi {self.params.max_normal_angle_deg} deg)')
+
+    def _warm_up(self) -> float:
+        """Plan once on a synthetic 160 x 120 frame (a 4 cm dome on a plane 0.4 m below a downward camera) so the
+        numba kernels are loaded before the first request; the wall time (ms). Nothing of it is kept."""
+        t0 = time.perf_counter()
+        intr = CameraIntrinsics(160, 120, 120.0, 120.0, 79.5, 59.5)
+        v, u = np.mgrid[0:120, 0:160].astype(np.float64)
+        r_px = np.hypot(u - 79.5, v - 59.5)
+        dome = r_px < 12.0
+        depth = np.full((120, 160), 0.4, dtype=np.float32)
+        depth[dome] -= (0.02 * np.sqrt(np.clip(1.0 - (r_px[dome] / 12.0) ** 2, 0.0, 1.0))).astype(np.float32)
+        T = np.eye(4)
+        T[:3, :3] = np.diag([1.0, -1.0, -1.0])  # optical +z = world -z: looking straight down
+        T[2, 3] = 0.4
+        try:
+            self.planner.plan(depth, dome, intr, T, rng=np.random.default_rng(0))
+        except Exception as exc:  # only the first plan time is at stake; say so and go on
+            self.get_logger().warning(f'grasp planner warm-up failed ({type(exc).__name__}: {exc})')
+        return 1e3 * (time.perf_counter() - t0)
 
     # --- inputs ------------------------------------------------------------------------------------------------
     def _decode(self, topic: str, msg, fn):

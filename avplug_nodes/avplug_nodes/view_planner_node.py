@@ -11,6 +11,14 @@ limits) or explicit ``sphere_radius_m`` / ``theta_min_deg`` / ``theta_max_deg`` 
 every reset, so an episode replays identically), ``wait_timeout_s`` (how long a plan request waits for the map and
 target points of its stamp).
 
+Map resolution: a request whose ``tolerance`` field is > 0 (arm_executive puts the resolution it asked the mapper for
+there; plan_msgs leaves the field otherwise unused) also waits for a map of that resolution (within 1e-6 m), so a plan
+right after the mapper's resolution change never runs on the map of the old resolution.
+
+Warm-up: before the node reports ready, AVPLUG plans once on an empty map and once on a small synthetic one (numba
+kernels, cv2 / scipy paths loaded), so the first real plan costs what every later one does; GridSearch needs none.
+The planner is reset before the first real plan, so the warm-up leaves no trace in the episode.
+
 Threading: subscriptions and services are in separate callback groups of a MultiThreadedExecutor, so a plan
 request can wait for the inputs of its stamp while they arrive.
 """
@@ -114,6 +122,7 @@ class ViewPlannerNode(Node):
         self._points_stamp_ns: Optional[int] = None
         self._pending_reset = True  # the first request's start is the initial view
         self._rng = np.random.default_rng(self.seed)
+        warm_ms = self._warm_up() if self.policy == 'avplug' else 0.0
 
         inputs = MutuallyExclusiveCallbackGroup()
         services = MutuallyExclusiveCallbackGroup()
@@ -134,7 +143,33 @@ class ViewPlannerNode(Node):
         self.get_logger().info(
             f'view_planner ready: policy={self.policy} sphere={self.sphere.name} r={self.sphere.radius_m:.3f} m '
             f'theta=[{self.sphere.theta_min_deg:g}, {self.sphere.theta_max_deg:g}] deg '
-            f'phi=[{self.sphere.phi_min_deg:g}, {self.sphere.phi_max_deg:g}] deg')
+            f'phi=[{self.sphere.phi_min_deg:g}, {self.sphere.phi_max_deg:g}] deg, warm-up {warm_ms:.0f} ms')
+
+    def _warm_up(self) -> float:
+        """Plan on an empty and on a small synthetic map (octree_mapper's default bounds); the wall time (ms)."""
+        t0 = time.perf_counter()
+        s = self.sphere
+        view = View(s.position(0.5 * (s.theta_min_deg + s.theta_max_deg),
+                               0.5 * (s.phi_min_deg + s.phi_max_deg)).reshape(3), np.zeros(3))
+        rng = np.random.default_rng(0)  # throwaway: the episode's rng is re-seeded at its first plan
+        bounds = dict(bounds_min_m=(-0.3, -0.3, -0.03), bounds_max_m=(0.3, 0.3, 0.6))
+        try:
+            self.planner.reset(view)
+            self.planner.plan(OccupancyMap(resolution_m=0.01, **bounds), np.zeros((0, 3)), view, rng)
+            # a worksurface patch with a box on it and a few target points beside the box
+            xs = np.linspace(-0.2, 0.2, 41)
+            X, Y = np.meshgrid(xs, xs)
+            pts = np.column_stack([X.ravel(), Y.ravel(), np.zeros(X.size)])
+            pts[(np.abs(pts[:, 0]) < 0.05) & (np.abs(pts[:, 1]) < 0.05), 2] = 0.08
+            occ = OccupancyMap(resolution_m=0.03, **bounds)
+            occ.insert_scan(pts.astype(np.float32), view.p)
+            self.planner.reset(view)
+            self.planner.plan(occ, np.array([[0.08, 0.0, 0.03], [0.09, 0.01, 0.04]]), view, rng)
+        except Exception as exc:  # a warm-up failure only costs the first plan time; say so and go on
+            self.get_logger().warning(f'planner warm-up failed ({type(exc).__name__}: {exc}); the first plan '
+                                      f'loads the kernels instead')
+        self._pending_reset = True
+        return 1e3 * (time.perf_counter() - t0)
 
     # ------------------------------------------------------------------------------------------------ setup
     def _sphere_from_parameters(self) -> ViewSphere:
@@ -197,11 +232,12 @@ class ViewPlannerNode(Node):
         response.message = 'planner reset: the next plan request starts a new episode'
         return response
 
-    def _inputs_ready(self, stamp_ns: int) -> bool:
+    def _inputs_ready(self, stamp_ns: int, resolution_m: float = 0.0) -> bool:
         if self.policy == 'gridsearch':
             return True  # GridSearch does not look at the map
         return (self._map is not None and self._points is not None
-                and self._map_stamp_ns >= stamp_ns and self._points_stamp_ns >= stamp_ns)
+                and self._map_stamp_ns >= stamp_ns and self._points_stamp_ns >= stamp_ns
+                and (resolution_m <= 0.0 or abs(float(self._map.resolution_m) - resolution_m) <= 1e-6))
 
     def _on_plan(self, request: GetPlan.Request, response: GetPlan.Response) -> GetPlan.Response:
         response.plan = PathMsg()
@@ -209,18 +245,23 @@ class ViewPlannerNode(Node):
         try:
             T, stamp_ns = plan_msgs.parse_plan_request(request)
             current = View.from_pose(T)
+            want_res_m = float(request.tolerance) if math.isfinite(request.tolerance) else 0.0
         except (MessageDecodeError, ValueError) as exc:
             self.get_logger().warning(f'plan request rejected, empty plan: {exc}')
             self._publish_status(plan_msgs.plan_status('error', self.policy, 0, reason=str(exc)))
             return response
         with self._cond:
-            ready = self._cond.wait_for(lambda: self._inputs_ready(stamp_ns), timeout=self.wait_timeout_s)
+            ready = self._cond.wait_for(lambda: self._inputs_ready(stamp_ns, want_res_m),
+                                        timeout=self.wait_timeout_s)
             occ, points = self._map, self._points
             planned_stamp = max(self._map_stamp_ns or 0, stamp_ns)
         response.plan.header.stamp = ns_to_stamp(int(stamp_ns))
         if not ready:
-            reason = (f'no map / target points with stamp >= {stamp_ns} ns within {self.wait_timeout_s:.1f} s '
-                      f'(latest map: {self._map_stamp_ns}, latest target points: {self._points_stamp_ns})')
+            res_txt = f' at {want_res_m * 100:.1f} cm' if want_res_m > 0 else ''
+            got_res = '' if self._map is None else f' at {float(self._map.resolution_m) * 100:.1f} cm'
+            reason = (f'no map{res_txt} / target points with stamp >= {stamp_ns} ns within '
+                      f'{self.wait_timeout_s:.1f} s (latest map: {self._map_stamp_ns}{got_res}, latest target '
+                      f'points: {self._points_stamp_ns})')
             self.get_logger().warning(f'empty plan: {reason}')
             self._publish_status(plan_msgs.plan_status('timeout', self.policy, stamp_ns, reason=reason))
             return response

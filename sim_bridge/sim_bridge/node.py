@@ -35,7 +35,7 @@ from avplug_msgs_py.errors import MessageDecodeError
 from avplug_msgs_py.image import array_to_image
 from avplug_msgs_py.point_cloud2 import xyz_to_cloud
 from avplug_msgs_py.pose import matrix_to_pose_stamped
-from avplug_msgs_py.qos import LATCHED_QOS, SENSOR_DATA_QOS
+from avplug_msgs_py.qos import CAMERA_PUBLISHER_QOS, LATCHED_QOS
 from avplug_msgs_py.stamps import ns_to_stamp
 from avplug_msgs_py.status import json_to_string_msg
 from avplug_nodes.core.sphere import View
@@ -112,7 +112,9 @@ class SimBridge(Node):
         if not np.isfinite(self.idle_rate_hz) or self.idle_rate_hz < 0:
             raise ValueError(f'parameter idle_rate_hz must be >= 0, got {self.idle_rate_hz}')
 
-        q = SENSOR_DATA_QOS
+        # reliable writers (keep last 5): the nodes' best-effort readers match them, and the bag recorder, which
+        # subscribes with the offered QoS, gets every frame (issue 2 / the recorder missing frames under load)
+        q = CAMERA_PUBLISHER_QOS
         self.pub_color = self.create_publisher(Image, names.COLOR_IMAGE_TOPIC, q)
         self.pub_depth = self.create_publisher(Image, names.DEPTH_IMAGE_TOPIC, q)
         self.pub_info = self.create_publisher(CameraInfo, names.DEPTH_CAMERA_INFO_TOPIC, q)

@@ -72,13 +72,13 @@ def write_episode(path: Path, num_plans: int = 3, seed: int = 0, scene: str = 't
 
     from avplug_nodes.core.occupancy_map import OccupancyMap
     from avplug_nodes.core.target_detection import HsvTargetDetector, target_points_world
-    from avplug_nodes.core.view_planner import AvplugPlanner
+    from avplug_nodes.core.view_planner import AvplugPlanner, choose_resolution
 
     sphere = SCENE_SPHERES[scene]
     mesh = trimesh.load(str(Path(__import__('avplug_nodes').__file__).parent / 'models' / 'a19_bulb.stl'),
                         force='mesh')
     planner = AvplugPlanner(sphere, mesh)
-    occ = OccupancyMap()
+    occ = None  # created at the first frame with the seed's resolution rule, as the graph applies it
     detector = HsvTargetDetector()
     rng = np.random.default_rng(seed)
     view = View.from_arrays(sphere.position(45.0, 20.0))
@@ -123,15 +123,18 @@ def write_episode(path: Path, num_plans: int = 3, seed: int = 0, scene: str = 't
             rgb, depth = render(T)
             pts = publish_frame(T, stamp, rgb, depth)
             stamps.append(stamp)
+            mask = detector.detect(rgb)
+            target = target_points_world(mask, depth, INTRINSICS, T).astype(np.float64)
+            if occ is None:
+                first_visible = bool(len(target) > 0)
+                occ = OccupancyMap(resolution_m=choose_resolution(first_visible))
             occ.insert_scan(transform_points(T, pts), T[:3, 3])
             sl = occ.support_plane_slice()
             pub(names.SUPPORT_PLANE_TOPIC, array_to_occupancy_grid(states_to_grid_values(sl.states), sl.resolution_m,
                                                                    (sl.origin_xy[0], sl.origin_xy[1], sl.z_m),
                                                                    names.WORLD_FRAME, stamp), LATCHED_QOS)
-            mask = detector.detect(rgb)
             pub(names.TARGET_MASK_TOPIC, array_to_image(mask.astype(np.uint8) * 255, 'mono8',
                                                         names.CAMERA_OPTICAL_FRAME, stamp), SENSOR_DATA_QOS)
-            target = target_points_world(mask, depth, INTRINSICS, T).astype(np.float64)
             pub(names.EXECUTIVE_STATUS_TOPIC, json_to_string_msg(
                 {'state': 'observed', 'step': step, 'scene': scene,
                  'last_event': {'event': 'observed', 'step': step, 'stamp_ns': stamp}}), LATCHED_QOS)
@@ -155,4 +158,5 @@ def write_episode(path: Path, num_plans: int = 3, seed: int = 0, scene: str = 't
             {'state': 'done', 'success': True, 'steps': num_plans, 'distance_m': 0.5, 'plan_ms': [40.0] * num_plans,
              'scene': scene, 'tier': 1, 'seed': seed, 'policy': 'avplug',
              'last_event': {'event': 'done', 'step': num_plans}}), LATCHED_QOS)
-    return {'chosen': chosen, 'stamps': stamps, 'steps': num_plans}
+    return {'chosen': chosen, 'stamps': stamps, 'steps': num_plans, 'resolution_m': float(occ.resolution_m),
+            'first_visible': first_visible}

@@ -97,3 +97,16 @@ def test_bag_report_cli_rejects_a_missing_bag(tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
         reportmod.main([str(tmp_path)])
     assert exc.value.code == 2
+
+
+def test_bag_replay_applies_the_seed_resolution_rule(episode):
+    from avplug_nodes.core.view_planner import choose_resolution
+
+    path, meta = episode
+    seeded = replay_episode(path, ReplayParams(scene='tabletop', seed=0))
+    assert seeded['resolution_m'] == pytest.approx(choose_resolution(meta['first_visible']))
+    assert seeded['resolution_m'] == pytest.approx(meta['resolution_m'])
+    fixed = replay_episode(path, ReplayParams(scene='tabletop', seed=0, resolution_rule='fixed'))
+    assert fixed['resolution_m'] == pytest.approx(0.01)  # the mapper's default, the rule not applied
+    with pytest.raises(ValueError, match='resolution_rule'):
+        replay_views(path, {'resolution_rule': 'coarse'})

@@ -7,6 +7,7 @@ import signal
 import subprocess
 import time
 
+import numpy as np
 import pytest
 
 from avplug_msgs_py import names
@@ -37,10 +38,16 @@ def assert_episode_ok(run, scene: str, policy: str, seed: int) -> dict:
     return r
 
 
-def test_graph_tabletop_episode_succeeds_and_matches_its_bag(tmp_path):
+@pytest.fixture(scope='module')
+def tabletop_run(tmp_path_factory):
+    """One recorded tabletop episode (launcher, bag on), shared by the episode and the bag-replay tests."""
+    return run_launcher(tmp_path_factory.mktemp('tabletop') / 'demo', 'tabletop', 1, TABLETOP_SEED, 'avplug')
+
+
+def test_graph_tabletop_episode_succeeds_and_matches_its_bag(tabletop_run):
     from avplug_nodes.tools.bag import read_bag
 
-    run = run_launcher(tmp_path / 'demo', 'tabletop', 1, TABLETOP_SEED, 'avplug')
+    run = tabletop_run
     r = assert_episode_ok(run, 'tabletop', 'avplug', TABLETOP_SEED)
     bag = run.last_json['bag']
     assert bag and os.path.isdir(bag), run.logs()
@@ -60,6 +67,12 @@ def test_graph_tabletop_episode_succeeds_and_matches_its_bag(tmp_path):
     assert set(r['stamps_ns']) <= pose_stamps
     report = run.last_json['report']
     assert report is None or os.path.isfile(report)
+    # the seed's resolution rule (§4): 3 cm when the target is visible from the initial view, else 1 cm
+    from avplug_nodes.core.view_planner import choose_resolution
+    observed = [s['last_event'] for s in statuses if (s.get('last_event') or {}).get('event') == 'observed']
+    assert observed, 'no observed event in the bag'
+    assert r['resolution_rule'] == 'seed'
+    assert r['resolution_m'] == pytest.approx(choose_resolution(observed[0]['target_visible']))
 
 
 def test_graph_counter_episode_succeeds(tmp_path):
@@ -109,10 +122,10 @@ def test_graph_launcher_stops_every_child_on_sigint(tmp_path):
                                  '--policy', 'avplug', '--out', str(out), '--grace', '5', '--no-report'],
                                 stdout=stdout, stderr=err, start_new_session=True)
         try:
-            # every child started and the graph is up (the executive is past its start: it published a frame event)
-            assert wait_until(lambda: 'arm_executive' in started_children(err_path.read_text())
-                              and (out / 'logs' / 'arm_executive.log').exists()
-                              and '[observe]' in (out / 'logs' / 'arm_executive.log').read_text(errors='replace'),
+            # every child started and alive; interrupt at once, while the executive still waits for the graph to come
+            # up (node warm-ups take seconds), so the episode cannot have finished first (a quiet machine runs a
+            # whole one-step episode in well under 30 s: waiting for a later event raced with it)
+            assert wait_until(lambda: 'arm_executive' in started_children(err_path.read_text()),
                               EPISODE_TIMEOUT_S), err_path.read_text()
             children = started_children(err_path.read_text())
             assert set(NODES) | {'arm_executive'} <= set(children)
@@ -129,3 +142,120 @@ def test_graph_launcher_stops_every_child_on_sigint(tmp_path):
     last = json.loads((tmp_path / 'launcher.out').read_text().strip().splitlines()[-1])
     assert last['success'] is False and last['failure'] == 'interrupted by SIGINT'
     assert CONTRACT_KEYS <= set(last)
+
+
+FRAME_TIMEOUT_S = 60.0  # one frame through mapper + detector on a loaded machine (~10x)
+REPUBLISH_S = 5.0  # camera readers are best effort: a frame with no answer is sent again (nodes skip repeats)
+
+
+def _views_equal(a, b) -> bool:
+    return np.array_equal(a.p, b.p) and np.array_equal(a.c, b.c)
+
+
+def test_graph_bag_replay_reproduces_the_recorded_views(tabletop_run, node_processes, ros_node):
+    """Issue 7 at graph level: the recorded episode's camera topics, replayed frame by frame into mapper + detector +
+    view_planner (no sim_bridge, no executive; the recorded bytes with the recorded QoS, as avplug-bag play sends
+    them), give back the recorded chosen views exactly; so does the ROS-free ``replay_views`` on the same bag."""
+    from geometry_msgs.msg import PoseStamped
+    from nav_msgs.msg import OccupancyGrid
+    from nav_msgs.srv import GetPlan
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import PointCloud2
+    from std_srvs.srv import Trigger
+
+    from avplug_msgs_py import plan_msgs
+    from avplug_msgs_py.point_cloud2 import cloud_to_xyz
+    from avplug_msgs_py.qos import LATCHED_QOS, qos_for_topic
+    from avplug_msgs_py.stamps import stamp_to_ns
+    from avplug_nodes.core.sphere import View
+    from avplug_nodes.core.view_planner import choose_resolution
+    from avplug_nodes.tools.bag import bag_info, bag_qos_to_rclpy, message_class
+    from avplug_nodes.tools.replay import (PLANNER_RAN, episode_start_stamp, load_episode, raw_camera_frames,
+                                           recorded_views, replay_views)
+
+    assert tabletop_run.returncode == 0, tabletop_run.logs()
+    bag = tabletop_run.last_json['bag']
+    assert bag, tabletop_run.logs()
+    recorded = recorded_views(bag)
+    assert recorded, 'the recorded episode chose no view'
+    frames, statuses, executive = load_episode(bag)
+    start = episode_start_stamp(executive)
+    assert start is not None
+    raw = {s: parts for s, parts in raw_camera_frames(bag).items() if s >= start}
+    calls = [st for st in statuses if st.get('status') in PLANNER_RAN]
+    assert len(calls) >= len(recorded)
+
+    for n in ('octree_mapper', 'target_detector', 'view_planner'):
+        node_processes.start(n, ros_args=node_ros_args('tabletop', 1, TABLETOP_SEED, 'avplug'), name=n)
+    node = ros_node.node
+    info = {t.name: t for t in bag_info(bag)['topics']}
+    pubs = {t: node.create_publisher(message_class(info[t].type_name), t, bag_qos_to_rclpy(info[t].qos))
+            for t in {topic for parts in raw.values() for topic, _ in parts}}
+    support: dict[int, float] = {}  # stamp -> resolution of the latest support plane with that stamp
+    points: dict[int, int] = {}
+    node.create_subscription(OccupancyGrid, names.SUPPORT_PLANE_TOPIC,
+                             lambda m: support.__setitem__(stamp_to_ns(m.header.stamp), float(m.info.resolution)),
+                             LATCHED_QOS)
+    node.create_subscription(PointCloud2, names.TARGET_POINTS_TOPIC,
+                             lambda m: points.__setitem__(stamp_to_ns(m.header.stamp), len(cloud_to_xyz(m))),
+                             qos_for_topic(names.TARGET_POINTS_TOPIC))
+    chosen_msgs: list = []
+    node.create_subscription(PoseStamped, names.CHOSEN_VIEW_TOPIC, chosen_msgs.append,
+                             qos_for_topic(names.CHOSEN_VIEW_TOPIC))
+    plan_cli = node.create_client(GetPlan, names.PLAN_VIEW_SERVICE)
+    planner_reset = node.create_client(Trigger, names.PLANNER_RESET_SERVICE)
+    map_reset = node.create_client(Trigger, names.MAP_RESET_SERVICE)
+    params_cli = node.create_client(SetParameters, '/octree_mapper/set_parameters')
+    assert ros_node.spin_until(lambda: all(c.service_is_ready() for c in (plan_cli, planner_reset, map_reset,
+                                                                          params_cli))
+                               and all(p.get_subscription_count() > 0 for p in pubs.values()
+                                       if p.topic_name != names.SIM_TARGET_MASK_TOPIC),
+                               EPISODE_TIMEOUT_S), node_processes.logs()
+    assert ros_node.call_service(planner_reset, Trigger.Request(), 30.0).success
+
+    def feed(stamp: int) -> None:
+        def done() -> bool:
+            return any(s >= stamp for s in support) and stamp in points
+        for _ in range(int(FRAME_TIMEOUT_S / REPUBLISH_S)):
+            for topic, data in raw[stamp]:
+                pubs[topic].publish(data)
+            if ros_node.spin_until(done, REPUBLISH_S):
+                return
+        raise AssertionError(f'frame {stamp}: no map / target points from the nodes\n{node_processes.logs()}')
+
+    fed: set[int] = set()
+    resolution_m = None
+    replayed: list[View] = []
+    for st in calls:
+        stamp_ns = int(st['stamp_ns'])
+        for s in sorted(s for s in raw if s not in fed and s <= stamp_ns):
+            feed(s)
+            fed.add(s)
+            if resolution_m is None:  # what arm_executive does after the episode's first observation
+                resolution_m = float(choose_resolution(points[s] > 0))
+                req = SetParameters.Request()
+                req.parameters = [Parameter('resolution_m', Parameter.Type.DOUBLE, resolution_m).to_parameter_msg()]
+                assert ros_node.call_service(params_cli, req, 30.0).results[0].successful
+                assert ros_node.spin_until(lambda: abs(support.get(s, 0.0) - resolution_m) < 1e-6, FRAME_TIMEOUT_S)
+        current = View.from_pose(frames[max(fed)].T_world_camera)
+        req = plan_msgs.make_plan_request(current, stamp_ns)
+        req.tolerance = resolution_m
+        resp = ros_node.call_service(plan_cli, req, 60.0)
+        views = plan_msgs.path_to_views(resp.plan)
+        if views:
+            replayed.append(views[0])
+        elif st['status'] == 'zero_gain':  # the executive's recovery: map reset, plan again
+            assert ros_node.call_service(map_reset, Trigger.Request(), 30.0).success
+        else:
+            raise AssertionError(f'replayed plan at {stamp_ns} returned no view (recorded: {st["status"]})')
+
+    assert len(replayed) == len(recorded)
+    assert all(_views_equal(a, b) for a, b in zip(replayed, recorded)), (replayed, recorded)
+    assert ros_node.spin_until(lambda: len(chosen_msgs) >= 1, 10.0)  # the latched chosen view went out as well
+
+    # the ROS-free replay (cores only) gives the same views on this real bag
+    offline = replay_views(bag, {'scene': 'tabletop', 'seed': TABLETOP_SEED, 'policy': 'avplug', 'mask_source': 'hsv'})
+    assert len(offline) == len(recorded)
+    assert all(np.allclose(a.p, b.p, atol=1e-9) and np.allclose(a.c, b.c, atol=1e-9)
+               for a, b in zip(offline, recorded)), (offline, recorded)

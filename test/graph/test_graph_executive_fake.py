@@ -15,7 +15,7 @@ from std_srvs.srv import Trigger
 from avplug_msgs_py import grasp_msgs, names, plan_msgs, sim_msgs
 from avplug_msgs_py.point_cloud2 import xyz_to_cloud
 from avplug_msgs_py.pose import matrix_to_pose_stamped
-from avplug_msgs_py.qos import LATCHED_QOS, RELIABLE_QOS, SENSOR_DATA_QOS
+from avplug_msgs_py.qos import LATCHED_QOS, RELIABLE_QOS, SENSOR_DATA_QOS, qos_for_topic
 from avplug_msgs_py.stamps import ns_to_stamp
 from avplug_msgs_py.status import json_to_string_msg
 from avplug_nodes.core.sphere import SCENE_SPHERES, View, geodesic_distance
@@ -43,7 +43,14 @@ class FakeGraph:
         self.view = View.from_arrays(SPHERE.position(40.0, 10.0))
         self.pose_pub = node.create_publisher(PoseStamped, names.CAMERA_POSE_TOPIC, SENSOR_DATA_QOS)
         self.support_pub = node.create_publisher(OccupancyGrid, names.SUPPORT_PLANE_TOPIC, LATCHED_QOS)
-        self.points_pub = node.create_publisher(PointCloud2, names.TARGET_POINTS_TOPIC, SENSOR_DATA_QOS)
+        self.points_pub = node.create_publisher(PointCloud2, names.TARGET_POINTS_TOPIC,
+                                                qos_for_topic(names.TARGET_POINTS_TOPIC))
+        # the mapper's resolution parameter (the executive is pointed at this node with mapper_node:=<its name>)
+        self.resolution_m = 0.01
+        self.resolution_sets: list[float] = []
+        self.plan_tolerances: list[float] = []
+        node.declare_parameter('resolution_m', self.resolution_m)
+        node.add_post_set_parameters_callback(self.on_params)
         self.status_pub = node.create_publisher(String, names.PLANNER_STATUS_TOPIC, LATCHED_QOS)
         self.time_pub = node.create_publisher(Float64, names.PLAN_TIME_TOPIC, RELIABLE_QOS)
         self.grasp_result_pub = node.create_publisher(String, names.SIM_GRASP_RESULT_TOPIC, LATCHED_QOS)
@@ -58,13 +65,24 @@ class FakeGraph:
     def publish_frame(self) -> None:
         self.pose_pub.publish(matrix_to_pose_stamped(self.view.pose(), names.WORLD_FRAME, self.stamp_ns))
 
-    def new_frame(self) -> None:
-        self.stamp_ns += 1_000_000
-        self.publish_frame()
+    def on_params(self, params) -> None:
+        for p in params:
+            if p.name == 'resolution_m':
+                self.resolution_m = float(p.value)
+                self.resolution_sets.append(self.resolution_m)
+                self.publish_support()  # the rebuilt map, same stamp
+
+    def publish_support(self) -> None:
         grid = OccupancyGrid()
         grid.header.stamp = ns_to_stamp(self.stamp_ns)
         grid.header.frame_id = names.WORLD_FRAME
+        grid.info.resolution = self.resolution_m
         self.support_pub.publish(grid)
+
+    def new_frame(self) -> None:
+        self.stamp_ns += 1_000_000
+        self.publish_frame()
+        self.publish_support()
         self.points_pub.publish(xyz_to_cloud(np.array([[0.0, 0.0, 0.03]], dtype=np.float32), names.WORLD_FRAME,
                                              self.stamp_ns))
 
@@ -85,6 +103,7 @@ class FakeGraph:
 
     def on_plan_view(self, req, resp):
         self.calls.append('plan_view')
+        self.plan_tolerances.append(float(req.tolerance))
         views = self.plans.pop(0) if self.plans else []
         resp.plan = plan_msgs.views_to_path(views, self.stamp_ns)
         status = 'ok' if views else self.empty_status
@@ -119,7 +138,7 @@ class FakeGraph:
 def run_executive(node_processes, ros_node, tmp_path, graph: FakeGraph, *params: str):
     result_path = tmp_path / 'result.json'
     ros_args = ['-p', f'result_path:={result_path}', '-p', 'startup_timeout_s:=60.0', '-p', 'service_wait_s:=20.0',
-                *params]
+                '-p', f'mapper_node:={graph.node.get_name()}', *params]
     proc = node_processes.start('arm_executive', ros_args=ros_args, name='arm_executive')
     assert ros_node.spin_until(lambda: not proc.alive(), 120.0), proc.log_text()
     return proc, json.loads(result_path.read_text())
@@ -141,6 +160,19 @@ def test_graph_executive_fake_two_steps_then_grasp_executed(node_processes, ros_
     assert graph.calls[:3] == ['planner_reset', 'map_reset', 'move']
     assert graph.calls.count('execute') == 1
     assert (r['scene'], r['policy']) == ('tabletop', 'avplug')
+    # seed §4: the target is visible in the first frame -> 3 cm, set once, and every plan request asks for it
+    assert graph.resolution_sets == [pytest.approx(0.03)] and r['resolution_m'] == pytest.approx(0.03)
+    assert graph.plan_tolerances == [pytest.approx(0.03)] * 2
+
+
+def test_graph_executive_fake_fixed_resolution_rule_leaves_the_mapper_alone(node_processes, ros_node, tmp_path):
+    a = View.from_arrays(SPHERE.position(60.0, 40.0))
+    graph = FakeGraph(ros_node.node, grasp_ok_after=1, plans=[[a]])
+    proc, r = run_executive(node_processes, ros_node, tmp_path, graph, '-p', 'execute_grasp:=false',
+                            '-p', 'resolution_rule:=fixed')
+    assert proc.proc.returncode == 0, proc.log_text()
+    assert r['success'] is True and r['resolution_rule'] == 'fixed' and r['resolution_m'] is None
+    assert graph.resolution_sets == [] and graph.plan_tolerances == [0.0]
 
 
 def test_graph_executive_fake_zero_gain_twice_fails_no_view_left(node_processes, ros_node, tmp_path):

@@ -13,9 +13,15 @@ sim_bridge:
   ros__parameters:
     idle_rate_hz: 1.0      # idle-rate republication of the current frame (same stamp)
 
+octree_mapper:
+  ros__parameters:
+    resolution_m: 0.01     # start-up (and resolution_rule: fixed) resolution; the seed rule changes it per episode
+
 arm_executive:
   ros__parameters:
     max_steps: 212              # H (seed §4)
+    resolution_rule: seed       # seed: 1 cm when the target starts fully occluded, else 3 cm (seed §4) | fixed: the
+                                # mapper's resolution_m
     execute_grasp: true         # approach, suction, extraction through the sim after a grasp is found
     reset_scene: false          # call the sim's reset service first (else start from the current view)
     # result_path: set by the launcher with -p (<out>/result.json); a node-specific entry here would win over -p

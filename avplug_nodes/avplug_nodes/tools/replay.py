@@ -4,7 +4,9 @@
 identified by their header stamp: sim_bridge's idle-rate republication repeats a stamp, and the graph nodes skip a
 stamp they already processed), and replays the episode's planning calls in order with the ROS-free cores:
 
-* map: ``OccupancyMap`` with the ``octree_mapper`` node's defaults (``ReplayParams.map_kwargs``); each frame's cloud
+* map: ``OccupancyMap`` with the ``octree_mapper`` node's defaults (``ReplayParams.map_kwargs``) at the resolution
+  of the seed's rule like the graph (``resolution_rule='seed'``: ``view_planner.choose_resolution`` on whether the
+  episode's first frame has target points; ``'fixed'``: ``map_kwargs['resolution_m']``); each frame's cloud
   (POINTS_TOPIC, optical frame; DEPTH_IMAGE_TOPIC + DEPTH_CAMERA_INFO_TOPIC when no cloud was recorded) is moved to
   world with the CAMERA_POSE_TOPIC pose of the same stamp and inserted with the camera origin, in stamp order;
 * target points: ``HsvTargetDetector`` on the colour image (``mask_source='hsv'``) or the simulator's ground-truth
@@ -57,6 +59,7 @@ class ReplayParams:
     grid_step_deg: float = 5.0
     target_mesh_path: Optional[str] = None  # None = the packaged models/a19_bulb.stl
     start_stamp_ns: Optional[int] = None
+    resolution_rule: str = 'seed'  # 'seed' (arm_executive's default) | 'fixed'
 
 
 @dataclass
@@ -151,7 +154,10 @@ class _Cores:
             raise ValueError(f'replay params scene: expected one of {sorted(SCENE_SPHERES)}, got {p.scene!r}')
         self.p = p
         self.sphere = SCENE_SPHERES[p.scene]
+        if p.resolution_rule not in ('seed', 'fixed'):
+            raise ValueError(f"replay params resolution_rule: expected 'seed' or 'fixed', got {p.resolution_rule!r}")
         self.map = OccupancyMap(**p.map_kwargs)
+        self.resolution_decided = p.resolution_rule == 'fixed'
         self.detector = None
         if p.mask_source == 'hsv':
             from avplug_nodes.core.target_detection import HsvParams, HsvTargetDetector
@@ -170,6 +176,16 @@ class _Cores:
             self.planner = GridSearchPlanner(self.sphere, p.grid_step_deg)
         else:
             raise ValueError(f"replay params policy: expected 'avplug' or 'gridsearch', got {p.policy!r}")
+
+    def decide_resolution(self, target_visible: bool) -> float:
+        """The seed rule at the episode's first frame (as arm_executive applies it): a fresh map at that resolution."""
+        from avplug_nodes.core.occupancy_map import OccupancyMap
+        from avplug_nodes.core.view_planner import AvplugParams, choose_resolution
+
+        res = float(choose_resolution(bool(target_visible), self.p.avplug_params or AvplugParams()))
+        self.map = OccupancyMap(**dict(self.p.map_kwargs, resolution_m=res))
+        self.resolution_decided = True
+        return res
 
     def insert(self, f: _Frame) -> None:
         from avplug_msgs_py.camera_model import transform_points
@@ -225,7 +241,7 @@ def replay_views(bag_path, params: Union[ReplayParams, dict, None] = None) -> li
 
 def replay_episode(bag_path, params: Union[ReplayParams, dict, None] = None) -> dict:
     """Like ``replay_views`` with details: {'views', 'plans' (ViewPlan per call), 'statuses' (recorded),
-    'frames_used' (stamps inserted, per plan)}."""
+    'frames_used' (stamps inserted, per plan), 'resolution_m' (the map's)}."""
     p = _as_params(params)
     frames, statuses, executive = load_episode(bag_path)
     start = p.start_stamp_ns if p.start_stamp_ns is not None else episode_start_stamp(executive)
@@ -235,15 +251,18 @@ def replay_episode(bag_path, params: Union[ReplayParams, dict, None] = None) -> 
     rng = np.random.default_rng(p.seed)
     points = np.zeros((0, 3))
     views, plans, used = [], [], []
+    resolution_m = float(cores.map.resolution_m)
     first = True
     calls = [s for s in statuses if s.get('status') in PLANNER_RAN]
     for st in calls:
         stamp_ns = int(st.get('stamp_ns') or 0)
         new = [s for s in stamps if s not in inserted and (stamp_ns == 0 or s <= stamp_ns)]
         for s in new:
+            pts = cores.target_points(frames[s])
+            if not cores.resolution_decided:
+                resolution_m = cores.decide_resolution(pts is not None and len(pts) > 0)
             cores.insert(frames[s])
             inserted.add(s)
-            pts = cores.target_points(frames[s])
             if pts is not None:
                 points = pts  # the planner keeps the latest target points it received
         seen = [s for s in stamps if s in inserted and frames[s].T_world_camera is not None]
@@ -260,4 +279,21 @@ def replay_episode(bag_path, params: Union[ReplayParams, dict, None] = None) -> 
             views.append(plan.views[0])
         if plan.status == 'zero_gain':
             cores.map.reset()  # the executive's recovery: map reset, plan again on what comes next
-    return {'views': views, 'plans': plans, 'statuses': calls, 'frames_used': used}
+    return {'views': views, 'plans': plans, 'statuses': calls, 'frames_used': used, 'resolution_m': resolution_m}
+
+
+CAMERA_REPLAY_TOPICS = (names.DEPTH_CAMERA_INFO_TOPIC, names.CAMERA_POSE_TOPIC, names.COLOR_IMAGE_TOPIC,
+                        names.DEPTH_IMAGE_TOPIC, names.POINTS_TOPIC, names.SIM_TARGET_MASK_TOPIC)
+
+
+def raw_camera_frames(bag_path, topics=CAMERA_REPLAY_TOPICS) -> dict[int, list[tuple[str, bytes]]]:
+    """Header stamp (ns) -> [(topic, recorded CDR bytes)], the first copy of each topic of each frame, in ``topics``
+    order (camera info and pose first, so a node pairing a frame has them when the images arrive). What a graph-level
+    replay republishes frame by frame (with ``bag.bag_qos_to_rclpy`` of the recorded QoS, like ``avplug-bag play``)."""
+    from avplug_nodes.tools.bag import header_stamp_ns, read_bag_raw
+
+    order = {t: i for i, t in enumerate(topics)}
+    frames: dict[int, dict[str, bytes]] = {}
+    for topic, _type, data, _t in read_bag_raw(bag_path, list(topics)):
+        frames.setdefault(header_stamp_ns(data), {}).setdefault(topic, data)
+    return {s: sorted(parts.items(), key=lambda kv: order[kv[0]]) for s, parts in sorted(frames.items())}
