@@ -31,8 +31,7 @@ depend on ``avplug_nodes`` at import time).
 from __future__ import annotations
 
 import json
-import math
-from typing import Any, Optional
+from typing import Optional
 
 import numpy as np
 from geometry_msgs.msg import Point, PoseStamped, Vector3
@@ -44,6 +43,7 @@ from avplug_msgs_py import names
 from avplug_msgs_py.errors import MessageDecodeError
 from avplug_msgs_py.pose import matrix_to_pose, pose_stamped_to_matrix
 from avplug_msgs_py.stamps import StampLike, to_stamp
+from avplug_msgs_py.plain import to_plain
 
 CANDIDATE_MARKER_NS = 'avplug_grasp_candidates'
 REJECTED_MARKER_NS = 'avplug_grasp_rejected'
@@ -51,18 +51,6 @@ ARROW_LENGTH_M = 0.04
 STATUSES = ('ok', 'not_visible', 'no_grasp', 'no_frame', 'error')
 
 
-def _plain(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_plain(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _plain(obj.tolist())
-    if isinstance(obj, np.generic):
-        return _plain(obj.item())
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
 
 
 def _vec3(value, field: str) -> Optional[np.ndarray]:
@@ -81,7 +69,7 @@ def _vec3(value, field: str) -> Optional[np.ndarray]:
 def grasp_result_to_dict(result, stamp_ns: int, plan_ms: float = float('nan'), reason: str = '') -> dict:
     """A GraspPlanResult-like object + the planned frame's stamp -> the JSON dict of the module docstring."""
     best = result.best
-    return _plain({
+    return to_plain({
         'status': str(result.status),
         'stamp_ns': int(stamp_ns),
         'quality': None if best is None else float(best.quality),

@@ -7,35 +7,20 @@ JSON has no such values (strict parsers reject them).
 from __future__ import annotations
 
 import json
-import math
-from typing import Any
 
-import numpy as np
 from std_msgs.msg import String
 
 from avplug_msgs_py.errors import MessageDecodeError
+from avplug_msgs_py.plain import to_plain
 
 
-def _plain(obj: Any) -> Any:
-    """Recursively turn numpy types into plain Python and non-finite floats into None."""
-    if isinstance(obj, dict):
-        return {str(k): _plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_plain(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _plain(obj.tolist())
-    if isinstance(obj, np.generic):
-        return _plain(obj.item())
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
 
 
 def json_to_string_msg(obj: dict) -> String:
     """A dict -> ``std_msgs/String`` with one JSON object. TypeError for a non-dict or a non-serialisable value."""
     if not isinstance(obj, dict):
         raise TypeError(f'json_to_string_msg: expected a dict, got {type(obj).__name__}')
-    return String(data=json.dumps(_plain(obj), sort_keys=True, separators=(',', ':'), allow_nan=False))
+    return String(data=json.dumps(to_plain(obj), sort_keys=True, separators=(',', ':'), allow_nan=False))
 
 
 def string_msg_to_json(msg: String) -> dict:

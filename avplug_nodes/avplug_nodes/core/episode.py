@@ -30,6 +30,7 @@ import numpy as np
 
 from avplug_nodes.core.sphere import View, ViewSphere, geodesic_distance
 from avplug_nodes.core.types import GraspPlanResult, SuctionGrasp, ViewPlan
+from avplug_msgs_py.plain import to_plain
 
 DEFAULT_MAX_STEPS = 212  # seed §4: H = 212, the number of grid points of the countertop environment
 
@@ -132,7 +133,7 @@ class EpisodeResult:
                 'quality': float(g.quality),
                 'collision_free': bool(g.collision_free),
             },
-            'grasp_outcome': _jsonable(self.grasp_outcome),
+            'grasp_outcome': to_plain(self.grasp_outcome),
             'wall_s': float(self.wall_s),
         }
 
@@ -294,22 +295,9 @@ def run_episode(io: EpisodeIO, sphere: ViewSphere, max_steps: int = DEFAULT_MAX_
                 res.grasp_outcome = dict(outcome) if outcome is not None else {}
             except Exception as exc:  # noqa: BLE001 — the approach vector was found; report the execution error
                 res.grasp_outcome = {'success': False, 'reason': f'execute grasp failed: {type(exc).__name__}: {exc}'}
-            emit('grasp_executed', outcome=_jsonable(res.grasp_outcome))
+            emit('grasp_executed', outcome=to_plain(res.grasp_outcome))
     res.wall_s = clock() - t0
     emit('done', success=res.success, steps=res.steps, distance_m=res.distance_m, failure=res.failure)
     return res
 
 
-def _jsonable(obj: Any) -> Any:
-    """numpy scalars/arrays and tuples -> plain Python, recursively (for JSON)."""
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
