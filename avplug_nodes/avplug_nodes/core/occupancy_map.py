@@ -542,7 +542,39 @@ def slice_of_states(states: np.ndarray, corner_m: np.ndarray, resolution_m: floa
                              resolution_m=float(resolution_m), z_m=float(corner_m[2] + (k + 0.5) * resolution_m))
 
 
-class OccupancyMap:
+class GridGeometry:
+    """Geometry of a map over a regular voxel grid (shared by both backends): needs ``_corner``, ``_shape``, ``_res``."""
+
+    _corner: np.ndarray
+    _shape: tuple
+    _res: float
+
+    @property
+    def resolution_m(self) -> float:
+        return self._res
+
+    @property
+    def shape(self) -> tuple:
+        """(nx, ny, nz) voxels."""
+        return self._shape
+
+    @property
+    def origin_m(self) -> np.ndarray:
+        """World position (m) of the outer corner of voxel (0, 0, 0)."""
+        return self._corner.copy()
+
+    @property
+    def bounds_min_m(self) -> np.ndarray:
+        """Outer faces of the grid (m), min side."""
+        return self._corner.copy()
+
+    @property
+    def bounds_max_m(self) -> np.ndarray:
+        """Outer faces of the grid (m), max side."""
+        return self._corner + np.asarray(self._shape) * self._res
+
+
+class OccupancyMap(GridGeometry):
     """Dense log-odds occupancy grid over a bounded workspace; see the module docstring for the semantics.
 
     Probabilities as octomap_server's defaults (hit 0.7, miss 0.4, clamping 0.12 / 0.97). ``max_range_m`` bounds
@@ -591,30 +623,6 @@ class OccupancyMap:
         self.scan_count = 0
 
     # ------------------------------------------------------------------------------------------- geometry
-    @property
-    def resolution_m(self) -> float:
-        return self._res
-
-    @property
-    def shape(self) -> tuple:
-        """(nx, ny, nz) voxels."""
-        return self._shape
-
-    @property
-    def origin_m(self) -> np.ndarray:
-        """World position (m) of the outer corner of voxel (0, 0, 0)."""
-        return self._corner.copy()
-
-    @property
-    def bounds_min_m(self) -> np.ndarray:
-        """Outer faces of the grid (m), min side."""
-        return self._corner.copy()
-
-    @property
-    def bounds_max_m(self) -> np.ndarray:
-        """Outer faces of the grid (m), max side."""
-        return self._corner + np.asarray(self._shape) * self._res
-
     @property
     def voxel_count(self) -> int:
         """Number of voxels the map holds (the whole dense grid)."""

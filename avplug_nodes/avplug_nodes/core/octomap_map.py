@@ -17,11 +17,12 @@ from __future__ import annotations
 import numpy as np
 import octomap
 
-from avplug_nodes.core.occupancy_map import (ArrayLike3, RaycastResult, SupportPlaneSlice, grid_geometry,
+from avplug_nodes.core.occupancy_map import (ArrayLike3, GridGeometry, RaycastResult, SupportPlaneSlice,
+                                             grid_geometry,
                                              lookup_states, raycast_states, slice_of_states)
 
 
-class OctomapOccupancyMap:
+class OctomapOccupancyMap(GridGeometry):
     """OctoMap-backed 3-state map over the bounded workspace (see the module docstring)."""
 
     def __init__(self, bounds_min_m: ArrayLike3 = (-0.3, -0.3, -0.03), bounds_max_m: ArrayLike3 = (0.3, 0.3, 0.6),
@@ -47,27 +48,6 @@ class OctomapOccupancyMap:
         self.scan_count = 0
 
     # ------------------------------------------------------------------------------------------- geometry
-    @property
-    def resolution_m(self) -> float:
-        return self._res
-
-    @property
-    def shape(self) -> tuple:
-        return self._shape
-
-    @property
-    def origin_m(self) -> np.ndarray:
-        """World position (m) of the outer corner of workspace voxel (0, 0, 0)."""
-        return self._corner.copy()
-
-    @property
-    def bounds_min_m(self) -> np.ndarray:
-        return self._corner.copy()
-
-    @property
-    def bounds_max_m(self) -> np.ndarray:
-        return self._corner + np.asarray(self._shape) * self._res
-
     @property
     def voxel_count(self) -> int:
         """Nodes in the octree (inner and leaf, including those outside the workspace)."""
