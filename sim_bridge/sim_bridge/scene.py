@@ -12,20 +12,28 @@ World frame: origin at the worksurface centre, z up, worksurface at z = 0, the 0
 Composition (seed §4): tier 1 = 2 flashlights, 2 spray bottles, 5 spiral bulbs; tier 2 = the flashlights replaced by
 2 fire extinguishers; tier 3 = 2 extinguishers, 2 flashlights, 2 spray bottles, 3 spiral bulbs; plus the target.
 
-Placement: object centres uniform in the worksurface (``numpy.random.default_rng(seed)``), yaw uniform, each object
-upright in its canonical stable pose, rejected and redrawn while its footprint circle (plus a 3 mm gap) overlaps an
-already placed one, so nothing interpenetrates. pybullet (DIRECT mode, fixed 1/240 s step, deterministic overlapping
-pairs, fixed solver iterations) then settles the scene until every object is at rest. Same config -> the same poses,
-bit for bit.
+Placement (seed §4: "uniformly sampling the locations ... and positioning them in a stable pose"), all draws from
+``numpy.random.default_rng(seed)``: each object first draws its resting pose from its stable-pose distribution
+(``resting_poses``: trimesh's quasi-static drop model on the collision hull, probability-weighted, computed once per
+mesh and cached), then its reference point (the centre of mass's projection) uniform in the worksurface and its yaw
+uniform, redrawn while its posed footprint polygon (plus a 3 mm gap) overlaps an already placed one or leaves the
+support region (the table, or the counter in front of the back wall), so nothing interpenetrates. So the target A19
+bulb, the CFLs and the flashlights lie on their sides (the drop model gives them 99 %, 95 % and 98 %). Extinguishers
+and spray bottles are placed standing (``UPRIGHT_KINDS``): people put them down that way, whereas the drop model
+would lay them down too (it gives them only 0.5 % and 3 % upright). pybullet (DIRECT mode, fixed 1/240 s step,
+deterministic overlapping pairs, fixed solver iterations) then settles the scene until every object is at rest.
+Same config -> the same poses, bit for bit.
 """
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field
 from typing import Optional, Sequence
 
 import numpy as np
 import pybullet as pb
 import trimesh
+from scipy.spatial import ConvexHull
 
 from sim_bridge import objects as objlib
 
@@ -44,6 +52,19 @@ REST_LINEAR_MPS = 2e-3
 REST_ANGULAR_RADPS = 2e-2
 REST_STEPS = 12  # consecutive steps at rest before settling stops
 MAX_SETTLE_STEPS = 720  # 3 s of simulated time
+# pybullet rolling friction (lever arm, m): 1 mm stops a lying bulb or CFL (near-round hull) rolling within ~0.5 s;
+# at 0.1 mm some roll on for seconds and the scene never settles
+ROLLING_FRICTION_M = 1e-3
+REST_MODES = ('stable', 'given')
+# built-in kinds that people put down standing on their base (not in a drop-model stable pose)
+UPRIGHT_KINDS = frozenset({'fire_extinguisher', 'spray_bottle'})
+MIN_POSE_PROBABILITY = 1e-4  # stable poses rarer than this are dropped (numerical slivers of the hull)
+# (x_min, x_max, y_min, y_max) metres: where footprints may lie, i.e. on the support slab and clear of the back wall
+SUPPORT_REGION_XY_M: dict[str, tuple[float, float, float, float]] = {
+    'tabletop': (-0.3, 0.3, -0.3, 0.3),
+    'counter': (-0.3, 0.3, -0.7, 0.7),
+    'physical_counter': (-0.3, 0.3, -0.7, 0.7),
+}
 
 TABLE_COLOR = (128, 128, 136)
 COUNTER_COLOR = (150, 140, 128)
@@ -79,8 +100,11 @@ class SceneConfig:
 
 @dataclass
 class ObjectRequest:
-    """One object to put in a scene. pose: None (uniform placement), (x, y, yaw_deg) on the worksurface, or a full
-    4x4 T_world_object (dropped from there and settled). mesh in its object frame (z up, resting at z = 0)."""
+    """One object to put in a scene. pose: None (uniform placement), (x, y, yaw_deg) on the worksurface (standing as
+    the mesh is given), or a full 4x4 T_world_object (dropped from there and settled). mesh in its object frame (z up,
+    resting at z = 0). rest (only for pose None): 'stable' (a resting pose drawn from the mesh's stable-pose
+    distribution), 'given' (standing as the mesh is given), or None: 'stable' for the built-in kinds except
+    ``UPRIGHT_KINDS``, 'given' for everything else (a user mesh's file already says how it rests)."""
 
     kind: str
     mesh: trimesh.Trimesh
@@ -89,6 +113,15 @@ class ObjectRequest:
     is_target: bool = False
     pose: Optional[object] = None
     name: Optional[str] = None
+    rest: Optional[str] = None
+
+    def rest_mode(self) -> str:
+        """'stable' or 'given' (``rest`` resolved, see the class docstring)."""
+        if self.rest is not None:
+            if self.rest not in REST_MODES:
+                raise ValueError(f'object {self.name or self.kind}: rest must be one of {REST_MODES}, got {self.rest!r}')
+            return self.rest
+        return 'stable' if self.kind in objlib.OBJECT_SPECS and self.kind not in UPRIGHT_KINDS else 'given'
 
 
 @dataclass
@@ -162,14 +195,112 @@ def footprint_radius_m(mesh: trimesh.Trimesh) -> float:
     return float(np.max(np.linalg.norm(mesh.vertices[:, :2], axis=1)))
 
 
-def place_objects(requests: Sequence[ObjectRequest], rng: np.random.Generator,
-                  half_extent_m: float = WORKSURFACE_HALF_EXTENT_M, max_tries: int = 400) -> list[np.ndarray]:
-    """4x4 initial poses: explicit poses as given, the rest uniform on the worksurface without footprint overlap.
+def collision_com(mesh: trimesh.Trimesh) -> np.ndarray:
+    """Centre of mass (object frame, metres) of the body pybullet simulates: the mesh's convex hull, uniform density."""
+    hull = mesh.convex_hull
+    return np.asarray(hull.center_mass if hull.is_volume else mesh.bounds.mean(axis=0), dtype=np.float64)
 
+
+def _footprint(points_xy: np.ndarray) -> np.ndarray:
+    """Convex hull (K x 2, counter-clockwise) of points on the support plane."""
+    return np.ascontiguousarray(points_xy[ConvexHull(points_xy).vertices], dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class RestingPoses:
+    """How an object can rest on the worksurface.
+
+    transforms: P x 4 x 4 T_plane_object, each putting the mesh's lowest point on z = 0 with its (collision) centre of
+    mass above the origin (x = y = 0: the reference point). probabilities: P, summing to 1. footprints: per pose the
+    convex polygon (K x 2, counter-clockwise, metres, relative to the reference point) of the posed hull projected on
+    the plane; radii_m: per pose the largest distance of that polygon from the reference point.
+    """
+
+    transforms: np.ndarray
+    probabilities: np.ndarray
+    footprints: tuple[np.ndarray, ...]
+    radii_m: np.ndarray
+
+
+_RESTING_CACHE: dict[tuple[str, str, tuple[int, ...]], RestingPoses] = {}
+
+
+def resting_poses(mesh: trimesh.Trimesh, mode: str = 'stable') -> RestingPoses:
+    """The object's resting poses, cached per (mode, mesh geometry) so that building many scenes stays fast.
+
+    mode 'stable': trimesh's ``compute_stable_poses`` (quasi-static drop from the centre of mass; its topple graph
+    sends every orientation to the resting face it ends on, the probability being the share of orientations) on the
+    collision hull with the collision centre of mass; poses below MIN_POSE_PROBABILITY are dropped, the rest
+    renormalized. Deterministic (one centre-of-mass sample, no noise). mode 'given': the one pose the mesh is given in
+    (the identity, reference point = the object-frame origin).
+    """
+    if mode not in REST_MODES:
+        raise ValueError(f'rest mode must be one of {REST_MODES}, got {mode!r}')
+    verts = np.ascontiguousarray(mesh.vertices, dtype=np.float64)
+    key = (mode, hashlib.sha1(verts.tobytes() + np.ascontiguousarray(mesh.faces, dtype=np.int64).tobytes()).hexdigest(),
+           verts.shape)
+    cached = _RESTING_CACHE.get(key)
+    if cached is not None:
+        return cached
+    hull = mesh.convex_hull
+    hull_verts = np.asarray(hull.vertices, dtype=np.float64)
+    if mode == 'given':
+        transforms = np.eye(4)[None]
+        probs = np.ones(1)
+    else:
+        com = collision_com(mesh)
+        raw_T, raw_p = trimesh.poses.compute_stable_poses(hull, center_mass=com, n_samples=1, threshold=0.0)
+        raw_T = np.asarray(raw_T, dtype=np.float64).reshape(-1, 4, 4)
+        raw_p = np.asarray(raw_p, dtype=np.float64).reshape(-1)
+        keep = raw_p >= MIN_POSE_PROBABILITY
+        if not np.any(keep):
+            raise ValueError('mesh has no stable pose')
+        transforms, probs = raw_T[keep].copy(), raw_p[keep]
+        for T in transforms:  # reference point above the origin, lowest hull point on z = 0
+            posed = hull_verts @ T[:3, :3].T + T[:3, 3]
+            c = T[:3, :3] @ com + T[:3, 3]
+            T[:3, 3] -= (c[0], c[1], float(posed[:, 2].min()))
+        probs = probs / probs.sum()
+    footprints = tuple(_footprint((hull_verts @ T[:3, :3].T + T[:3, 3])[:, :2]) for T in transforms)
+    radii = np.array([float(np.max(np.linalg.norm(f, axis=1))) for f in footprints])
+    for a in (transforms, probs, radii, *footprints):
+        a.setflags(write=False)  # shared through the cache
+    out = RestingPoses(transforms, probs, footprints, radii)
+    _RESTING_CACHE[key] = out
+    return out
+
+
+def polygon_separation_m(a: np.ndarray, b: np.ndarray) -> float:
+    """Separating-axis gap of two convex counter-clockwise polygons (K x 2, metres): the largest separation along an
+    edge normal of either. > 0: apart by at least that much; <= 0: they overlap."""
+    best = -np.inf
+    for p, q in ((a, b), (b, a)):
+        e = np.roll(p, -1, axis=0) - p
+        n = np.stack([e[:, 1], -e[:, 0]], axis=1)  # outward normals of a counter-clockwise polygon
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-15)
+        sep = np.min(q @ n.T, axis=0) - np.einsum('ij,ij->i', n, p)
+        best = max(best, float(sep.max()))
+    return best
+
+
+def _rotated(poly: np.ndarray, yaw_rad: float, x_m: float, y_m: float) -> np.ndarray:
+    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+    return poly @ np.array([[c, s], [-s, c]]) + (x_m, y_m)
+
+
+def place_objects(requests: Sequence[ObjectRequest], rng: np.random.Generator,
+                  half_extent_m: float = WORKSURFACE_HALF_EXTENT_M, max_tries: int = 400,
+                  region_xy_m: Optional[tuple[float, float, float, float]] = None) -> list[np.ndarray]:
+    """4x4 initial poses (T_world_object, world frame, metres): explicit poses as given; every other object draws a
+    resting pose (``resting_poses`` of its ``rest_mode``, probability-weighted), then its reference point uniform in
+    the worksurface and a uniform yaw, redrawn while its posed footprint comes within PLACEMENT_GAP_M of an already
+    placed one or leaves ``region_xy_m`` ((x_min, x_max, y_min, y_max), None: anywhere).
+
+    Draw order per object (fixed, so a seed gives the same scene): pose index, then (x, y, yaw) per try.
     Raises RuntimeError when an object cannot be placed in ``max_tries`` draws (an over-full scene file).
     """
     poses: list[Optional[np.ndarray]] = [None] * len(requests)
-    placed: list[tuple[float, float, float]] = []  # (x, y, radius) of the upright ones, for the overlap test
+    placed: list[tuple[float, float, float, np.ndarray]] = []  # (x, y, bounding radius, world footprint polygon)
     for i, req in enumerate(requests):
         if req.pose is None:
             continue
@@ -179,20 +310,32 @@ def place_objects(requests: Sequence[ObjectRequest], rng: np.random.Generator,
         elif pose.shape != (4, 4):
             raise ValueError(f'object {req.name or req.kind}: pose must be (x, y, yaw_deg) or 4x4, got {pose.shape}')
         poses[i] = pose
-        placed.append((pose[0, 3], pose[1, 3], footprint_radius_m(req.mesh)))
+        poly = _footprint((np.asarray(req.mesh.convex_hull.vertices) @ pose[:3, :3].T + pose[:3, 3])[:, :2])
+        r = float(np.max(np.linalg.norm(poly - pose[:2, 3], axis=1)))
+        placed.append((pose[0, 3], pose[1, 3], r, poly))
     for i, req in enumerate(requests):
         if poses[i] is not None:
             continue
-        r = footprint_radius_m(req.mesh)
+        rest = resting_poses(req.mesh, req.rest_mode())
+        k = int(rng.choice(len(rest.probabilities), p=rest.probabilities)) if len(rest.probabilities) > 1 else 0
+        local, r = rest.footprints[k], float(rest.radii_m[k])
         for _ in range(max_tries):
             x, y = rng.uniform(-half_extent_m, half_extent_m, 2)
             yaw = rng.uniform(0.0, 2.0 * np.pi)
-            if all(np.hypot(x - px, y - py) >= r + pr + PLACEMENT_GAP_M for px, py, pr in placed):
+            poly = _rotated(local, yaw, x, y)
+            if region_xy_m is not None:
+                lo, hi = poly.min(axis=0), poly.max(axis=0)
+                if (lo[0] < region_xy_m[0] + PLACEMENT_GAP_M or hi[0] > region_xy_m[1] - PLACEMENT_GAP_M
+                        or lo[1] < region_xy_m[2] + PLACEMENT_GAP_M or hi[1] > region_xy_m[3] - PLACEMENT_GAP_M):
+                    continue
+            # bounding circles first (cheap, decides most pairs), the polygons only where the circles meet
+            if all(np.hypot(x - px, y - py) >= r + pr + PLACEMENT_GAP_M
+                   or polygon_separation_m(poly, ppoly) >= PLACEMENT_GAP_M for px, py, pr, ppoly in placed):
                 break
         else:
             raise RuntimeError(f'could not place {req.name or req.kind} without overlap in {max_tries} draws')
-        poses[i] = yaw_pose(x, y, yaw)
-        placed.append((x, y, r))
+        poses[i] = yaw_pose(x, y, yaw) @ rest.transforms[k]
+        placed.append((x, y, r, poly))
     return poses  # type: ignore[return-value]
 
 
@@ -225,7 +368,7 @@ class Scene:
         self._setup_physics()
         self.static_bodies = [self._add_static(n, m, c) for n, m, c in static_meshes(self.scene_kind)]
         rng = np.random.default_rng(config.seed)
-        poses = place_objects(reqs, rng)
+        poses = place_objects(reqs, rng, region_xy_m=SUPPORT_REGION_XY_M[self.scene_kind])
         self.objects: list[SceneObject] = []
         used: dict[str, int] = {}
         for req, pose in zip(reqs, poses):
@@ -255,7 +398,7 @@ class Scene:
     def _add_object(self, name: str, req: ObjectRequest, pose: np.ndarray) -> SceneObject:
         c = self.client
         hull = req.mesh.convex_hull
-        com = np.asarray(hull.center_mass if hull.is_volume else req.mesh.bounds.mean(axis=0), dtype=np.float64)
+        com = collision_com(req.mesh)
         # the pybullet base frame is the centre of mass; the mesh (object) frame sits at -com in it
         shape = pb.createCollisionShape(pb.GEOM_MESH, vertices=(hull.vertices - com).tolist(), physicsClientId=c)
         T = np.asarray(pose, dtype=np.float64).copy()
@@ -263,7 +406,7 @@ class Scene:
         T_com = T @ trimesh.transformations.translation_matrix(com)
         body = pb.createMultiBody(float(req.mass_kg), shape, -1, T_com[:3, 3].tolist(), _quat_xyzw(T_com[:3, :3]),
                                   physicsClientId=c)
-        pb.changeDynamics(body, -1, lateralFriction=0.6, spinningFriction=1e-3, rollingFriction=1e-4,
+        pb.changeDynamics(body, -1, lateralFriction=0.6, spinningFriction=1e-3, rollingFriction=ROLLING_FRICTION_M,
                           restitution=0.0, linearDamping=0.04, angularDamping=0.04, collisionMargin=2e-4,
                           physicsClientId=c)
         return SceneObject(name, req.kind, req.mesh, tuple(req.color_rgb), float(req.mass_kg), req.is_target, body,

@@ -24,7 +24,10 @@ parameter)::
 Each mesh is moved so that its lowest point rests at z = 0 with the centre of its footprint box on the z axis (after
 ``scale`` and ``rotate_deg``). Collision uses each mesh's convex hull; rendering uses the mesh itself, so it need
 not be watertight. Objects without a pose are placed like the built-in tiers: uniform on the 0.4 m x 0.4 m
-worksurface, no footprint overlap, then everything settles in pybullet. Same seed -> same scene.
+worksurface, no footprint overlap, then everything settles in pybullet. Same seed -> same scene. Resting pose of an
+object without a pose: a built-in without ``rotate_deg`` draws one from its stable-pose distribution like in the tiers
+(bulbs, CFLs and flashlights lie on their sides; extinguishers and spray bottles stand); a user mesh, or a built-in
+with ``rotate_deg``, rests as the file gives it (``ObjectRequest.rest``).
 """
 from __future__ import annotations
 
@@ -136,7 +139,8 @@ def load_scene_file(path: str) -> tuple[Optional[str], list[ObjectRequest]]:
             if name is not None and count > 1:
                 name = f'{name}_{k}'
             requests.append(ObjectRequest(obj_kind, mesh if k == 0 else mesh.copy(), tuple(color), mass, is_target,
-                                          pose, None if name is None else str(name)))
+                                          pose, None if name is None else str(name),
+                                          rest='given' if entry.get('rotate_deg') is not None else None))
     n_targets = sum(r.is_target for r in requests)
     if n_targets != 1:
         raise SceneFileError(f'{path}: exactly one object must have target: true (found {n_targets})')
