@@ -265,8 +265,11 @@ def test_planner_zero_gain_everywhere_is_the_recovery_answer(planner):
     known = GridBuilder(fill=0).plane(1).build()
     plan = planner.plan(known, NO_POINTS, _view(TABLETOP, 30, 0), np.random.default_rng(0))
     assert plan.status == 'zero_gain' and plan.views == [] and plan.best is None
-    # visible target but nothing unknown left either
-    plan = planner.plan(known, np.array([[0.0, 0.0, 0.05]]), _view(TABLETOP, 30, 0), np.random.default_rng(0))
+    # visible target but nothing unknown left either: zero gain in the seed's plain version (without target views,
+    # which answer a new direction onto the target instead: test_planner_target_views.py)
+    plain = AvplugPlanner(TABLETOP, bulb_mesh(), AvplugParams(target_views=False))
+    plain.reset(_view(TABLETOP, 30, 0))
+    plan = plain.plan(known, np.array([[0.0, 0.0, 0.05]]), _view(TABLETOP, 30, 0), np.random.default_rng(0))
     assert plan.status == 'zero_gain'
     # unknown cells exist but every outward ray is blocked (a roof): still zero gain
     roofed = GridBuilder(half_xy=0.45).box((-0.45, 0.45), (-0.45, 0.45), (0.02, 0.03), 1).build()

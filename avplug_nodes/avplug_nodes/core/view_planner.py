@@ -38,7 +38,27 @@ One ``plan`` call, on the occupancy map M of the current episode (states -1 unkn
    Delta I > 0 are ranked (alpha -> 0 then picks the nearest *useful* view).
 5. **Recovery**: no candidate with positive gain (or no U / no clear ray) -> ``ViewPlan('zero_gain')``; the caller
    resets the map and plans again (seed §4 "Recovery Mode"); the caller enforces H.
-6. Resolution is the caller's map choice: ``choose_resolution(target_visible, params)`` (seed §4: 1 cm fully
+6. **Target views and no revisits (addition to the seed, for its Fig. 4.3 failure mode)**. The seed's steps 1-5
+   aim every candidate at *unknown cells*; once the target is seen but not graspable and its surroundings are known,
+   the partial case's few remaining cells keep yielding the same high-gain view from which the target is not graspable
+   (or not even visible), zero gain follows, the map is reset and the same view is chosen again, until H = 212.
+   Two additions break that loop, both parameters:
+   * ``target_views`` (default on): whenever target points are known (the frame's, or the remembered ones) — the
+     planner is only asked when no grasp cleared the threshold — candidate views whose optical axis passes through a
+     target point are added: outward rays from ``num_target_view_points`` target points (drawn with ``rng``) to the
+     same patch points of V, starting ``1.75 * resolution`` out of the point's own voxel, clear when they meet no
+     occupied voxel; v = (p, c) with c where the line p -> t meets the support plane (kept only when c is on the
+     worksurface). They are scored with the same objective; their Delta I counts only the target's neighbourhood
+     (cells within ``partial_distance_threshold_m`` of a target point, xy). When no candidate at all has positive
+     gain but untried target views exist, those are ranked by the objective (the nearest untried direction onto
+     the target first, ``info['target_views_zero_gain']``) instead of answering ``zero_gain``: with the target in
+     hand the missing information is a new direction onto its surface, which no map reset provides.
+   * ``min_revisit_angle_deg`` (default 8 deg; 0 disables): a candidate whose camera position (seen from the sphere
+     centre) AND optical axis are both within that angle of a view visited since the last recovery (the planner's
+     own ``zero_gain`` answer, after which the caller resets the map; the current view stays visited) is not
+     proposed. Visited views are the ``current_view`` of every ``plan`` call and the ``reset`` view.
+   ``target_views=False, min_revisit_angle_deg=0`` is the seed's plain behaviour.
+7. Resolution is the caller's map choice: ``choose_resolution(target_visible, params)`` (seed §4: 1 cm fully
    occluded, 3 cm otherwise).
 
 Frames: world (z up, worksurface z = 0), metres. The map is duck-typed (``avplug_nodes.core.occupancy_map``
@@ -84,6 +104,9 @@ class AvplugParams:
     resolution_partial_m: float = 0.03  # otherwise
     max_target_points: int = 5000  # visible target points kept for the distance query (strided subsample)
     remember_target_points: bool = True  # use the episode's earlier target points when the frame shows none
+    target_views: bool = True  # add views whose axis passes through target points (module docstring, step 6)
+    num_target_view_points: int = 16  # target points the target views are aimed at
+    min_revisit_angle_deg: float = 8.0  # no candidate this close (position and axis) to a visited view; 0: off
 
 
 def choose_resolution(target_visible: bool, params: AvplugParams = AvplugParams()) -> float:
@@ -140,8 +163,8 @@ def smooth_occupied_region(occupied: np.ndarray, kernel_cells: int = 3) -> np.nd
     return img.astype(bool) | closed.astype(bool)
 
 
-def _validate(p: AvplugParams) -> None:
-    """ValueError naming the first out-of-range parameter."""
+def validate_params(p: AvplugParams) -> None:
+    """ValueError naming the first out-of-range parameter (public: the benchmark CLI checks --planner-param)."""
     checks = [
         ('alpha', 0.0 <= p.alpha <= 1.0, 'in [0, 1]'),
         ('num_candidate_locations', p.num_candidate_locations >= 1, '>= 1'),
@@ -155,10 +178,15 @@ def _validate(p: AvplugParams) -> None:
         ('smoothing_kernel_cells', p.smoothing_kernel_cells >= 1, '>= 1'),
         ('resolution_full_m', p.resolution_full_m > 0.0, '> 0'),
         ('resolution_partial_m', p.resolution_partial_m > 0.0, '> 0'),
+        ('num_target_view_points', p.num_target_view_points >= 1, '>= 1'),
+        ('min_revisit_angle_deg', 0.0 <= p.min_revisit_angle_deg < 180.0, 'in [0, 180)'),
     ]
     for name, ok, what in checks:
         if not ok:
             raise ValueError(f'AvplugParams.{name} must be {what}, got {getattr(p, name)!r}')
+
+
+_validate = validate_params
 
 
 class AvplugPlanner:
@@ -177,12 +205,40 @@ class AvplugPlanner:
         self.cone_directions = fibonacci_cone_directions(params.fov_cone_half_angle_deg, params.num_cone_rays)
         self.initial_view: Optional[View] = None
         self._seen_target_points = np.zeros((0, 3))
+        self._planning_points = np.zeros((0, 3))  # the target points the last candidate_locations used
+        self._visited: list[tuple[np.ndarray, np.ndarray]] = []  # (unit position dir, unit optical axis) since recovery
 
     # ----------------------------------------------------------------------------------------------------- state
     def reset(self, initial_view: View) -> None:
         """New episode: forget the target points seen so far; keep the initial view (for reports)."""
         self.initial_view = initial_view
         self._seen_target_points = np.zeros((0, 3))
+        self._planning_points = np.zeros((0, 3))
+        self._visited = []
+        self._mark_visited(initial_view)
+
+    def _mark_visited(self, view: Optional[View]) -> None:
+        if view is None:
+            return
+        p = np.asarray(view.p, dtype=np.float64)
+        a = np.asarray(view.c, dtype=np.float64) - p
+        self._visited.append((p / np.linalg.norm(p), a / np.linalg.norm(a)))
+
+    def visited_mask(self, positions: np.ndarray, look_at: np.ndarray) -> np.ndarray:
+        """N bool: the candidate (p, c) lies within ``min_revisit_angle_deg`` of a visited view in both camera
+        position direction (from the sphere centre) and optical axis (module docstring, step 6)."""
+        n = len(positions)
+        thr = float(self.params.min_revisit_angle_deg)
+        if n == 0 or thr <= 0.0 or not self._visited:
+            return np.zeros(n, dtype=bool)
+        vp = np.stack([v[0] for v in self._visited])
+        va = np.stack([v[1] for v in self._visited])
+        pu = positions / np.linalg.norm(positions, axis=1, keepdims=True)
+        ax = look_at - positions
+        ax /= np.linalg.norm(ax, axis=1, keepdims=True)
+        cos_thr = np.cos(np.radians(thr))
+        close = ((pu @ vp.T) >= cos_thr) & ((ax @ va.T) >= cos_thr)  # N x V
+        return close.any(axis=1)
 
     def _remember(self, pts: np.ndarray) -> np.ndarray:
         """Merge the frame's target points into the episode's (1 cm voxel-deduplicated, capped); return the points
@@ -245,6 +301,7 @@ class AvplugPlanner:
         pts = pts[np.all(np.isfinite(pts), axis=1)]
         visible_now = len(pts) > 0
         pts = self._remember(pts)
+        self._planning_points = pts
         weights = None
         if len(pts):
             info['case'] = 'partial' if visible_now else 'partial_remembered'
@@ -289,11 +346,57 @@ class AvplugPlanner:
         iu, iq = np.nonzero(clear)
         return Q[iq], U[iu], iu
 
+    def target_view_candidates(self, occ_map, sl, target_points: np.ndarray, rng: np.random.Generator
+                               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Views whose optical axis passes through target points (module docstring, step 6). Returns (positions
+        N x 3 on V, look-at points N x 3 on the worksurface, the aimed target points N x 3)."""
+        p = self.params
+        empty = (np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3)))
+        pts = np.asarray(target_points, dtype=np.float64).reshape(-1, 3)
+        if len(pts) == 0:
+            return empty
+        k = min(p.num_target_view_points, len(pts))
+        T = pts[np.sort(rng.choice(len(pts), size=k, replace=False))]
+        res = float(sl.resolution_m)
+        plane_z = float(sl.z_m)
+        Q = self.patch_points
+        d = Q[None, :, :] - T[:, None, :]  # K x D x 3
+        dist = np.linalg.norm(d, axis=2)
+        d /= dist[..., None]
+        offset = 1.75 * res  # leave the target point's own (occupied) voxel
+        ok = (Q[None, :, 2] > T[:, None, 2] + 1e-3) & (dist > offset + 1e-6)
+        ik, iq = np.nonzero(ok)
+        if len(ik) == 0:
+            return empty
+        dirs = d[ik, iq]
+        origins = T[ik] + dirs * offset
+        r = occ_map.raycast(origins, dirs, dist[ik, iq] - offset)
+        clear = ~np.asarray(r.hit, dtype=bool)
+        ik, iq = ik[clear], iq[clear]
+        P, Tt = Q[iq], T[ik]
+        s = (P[:, 2] - plane_z) / (P[:, 2] - Tt[:, 2])  # the line p -> t meets the plane at p + s (t - p)
+        C = P + (Tt - P) * s[:, None]
+        C[:, 2] = plane_z
+        on_ws = self.sphere.on_worksurface(C[:, :2])
+        return P[on_ws], C[on_ws], Tt[on_ws]
+
+    def neighbourhood_mask(self, sl, target_points: np.ndarray) -> np.ndarray:
+        """[iy, ix] bool: slice cells whose centre is within ``partial_distance_threshold_m`` (xy) of a target
+        point."""
+        xs, ys, _ = self._cell_centres(sl)
+        gx, gy = np.meshgrid(xs, ys)
+        d, _ = cKDTree(np.asarray(target_points)[:, :2]).query(
+            np.stack([gx.ravel(), gy.ravel()], axis=1), k=1,
+            distance_upper_bound=self.params.partial_distance_threshold_m)
+        return (np.isfinite(d) & (d <= self.params.partial_distance_threshold_m)).reshape(gx.shape)
+
     # --------------------------------------------------------------------------------------------------- step 3
     def information_gain(self, occ_map, sl, positions: np.ndarray, look_at: np.ndarray,
-                         occlusion_aware: Optional[bool] = None) -> np.ndarray:
+                         occlusion_aware: Optional[bool] = None, cell_mask: Optional[np.ndarray] = None
+                         ) -> np.ndarray:
         """Delta I in [0, 1] of each view (p, c): unknown fraction of the distinct worksurface cells its FOV-cone rays
-        reach on the support plane (module docstring, step 3)."""
+        reach on the support plane (module docstring, step 3); with ``cell_mask`` ([iy, ix] bool) only those cells
+        count (the target views' neighbourhood gain, step 6)."""
         n = len(positions)
         if n == 0:
             return np.zeros(0)
@@ -322,6 +425,8 @@ class AvplugPlanner:
         h = self.sphere.worksurface_half_extent_m + 1e-9
         valid = down & (t_plane > 0) & (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny) \
             & (np.abs(hit_xy[..., 0]) <= h + 0.5 * res) & (np.abs(hit_xy[..., 1]) <= h + 0.5 * res)
+        if cell_mask is not None:
+            valid &= np.asarray(cell_mask, dtype=bool)[np.clip(iy, 0, ny - 1), np.clip(ix, 0, nx - 1)]
         if aware and valid.any():
             vi, vk = np.nonzero(valid)
             z_top = plane_z + 0.51 * res
@@ -369,8 +474,29 @@ class AvplugPlanner:
         t['outward_rays'] = time.perf_counter()
         gains = self.information_gain(occ_map, sl, P, C)
         t['gain'] = time.perf_counter()
+        is_target = np.zeros(len(P), dtype=bool)
+        info['num_target_views'] = 0
+        tpts = self._planning_points
+        if p.target_views and len(tpts):
+            Pt, Ct, _ = self.target_view_candidates(occ_map, sl, tpts, rng)
+            if len(Pt) > p.max_candidate_views:
+                keep = np.sort(rng.choice(len(Pt), size=p.max_candidate_views, replace=False))
+                Pt, Ct = Pt[keep], Ct[keep]
+            gt = self.information_gain(occ_map, sl, Pt, Ct, cell_mask=self.neighbourhood_mask(sl, tpts))
+            info['num_target_views'] = int(len(Pt))
+            P, C = np.concatenate([P, Pt]), np.concatenate([C, Ct])
+            gains = np.concatenate([gains, gt])
+            is_target = np.concatenate([is_target, np.ones(len(Pt), dtype=bool)])
+            t['target_views'] = time.perf_counter()
+        self._mark_visited(current_view)
+        fresh = ~self.visited_mask(P, C)
+        info['num_revisits_dropped'] = int((~fresh).sum())
         scores = self.objective(gains, P, current_view)
-        useful = np.nonzero(gains > 0.0)[0]
+        useful = np.nonzero(fresh & (gains > 0.0))[0]
+        info['target_views_zero_gain'] = False
+        if len(useful) == 0 and (fresh & is_target).any():
+            useful = np.nonzero(fresh & is_target)[0]  # step 6: a new direction onto the target instead of a reset
+            info['target_views_zero_gain'] = True
         order = useful[np.lexsort((-gains[useful], -scores[useful]))][: p.max_ranked_views]
         t['rank'] = time.perf_counter()
         timings, prev = {}, t_start
@@ -383,8 +509,12 @@ class AvplugPlanner:
         info['candidate_positions'] = P
         info['candidate_look_at'] = C
         info['candidate_gains'] = gains
+        info['candidate_is_target_view'] = is_target
         info['locations'] = U
+        info['chosen_is_target_view'] = bool(len(order) and is_target[order[0]])
         if len(order) == 0:
+            # recovery: the caller resets the map; visits before it no longer count, except where the camera is
+            self._visited = self._visited[-1:] if current_view is not None else []
             return ViewPlan('zero_gain', [], np.zeros(0), np.zeros(0), timings, info)
         views = [View.from_arrays(P[i], C[i]) for i in order]
         return ViewPlan('ok', views, gains[order], scores[order], timings, info)

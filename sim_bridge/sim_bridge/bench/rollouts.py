@@ -20,6 +20,12 @@ every configuration raise after its scene is built (``raise``, the default), rai
 episode loop (``move``), or hard-exit its worker process there (``exit``); it exists for the tests, never use it
 for figures.
 
+Planner parameters: ``--planner-param KEY=VALUE`` (repeatable) overrides one ``AvplugParams`` field for every
+rollout (e.g. ``occlusion_aware_gain=false`` for the seed's plain gain, ``target_views=false
+min_revisit_angle_deg=0`` for the seed's plain candidates); the value takes the field's type, the set is validated
+like the planner does, a bad key or value exits 2 with one line; the overrides are recorded in ``summary
+.planner_params`` and in the table header.
+
 Backends: ``local`` (default) runs ``--jobs`` spawned worker processes (``--jobs 0`` runs in this process, for
 debugging); ``ray`` submits the same rollout function as Ray tasks to ``ray.init(address=--address)`` (Ray is an
 optional extra: ``pip install ray``, not in requirements.txt).
@@ -73,6 +79,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--no-execute', action='store_true', help='skip grasp execution and extraction')
     parser.add_argument('--backend', default='local', choices=('local', 'ray'))
     parser.add_argument('--address', default=None, help='Ray cluster address (with --backend ray)')
+    parser.add_argument('--planner-param', action='append', default=[], metavar='KEY=VALUE',
+                        help='an AvplugParams override (repeatable), e.g. occlusion_aware_gain=false')
     parser.add_argument('--inject-failure', default=None, metavar='I[:raise|:move|:exit]',
                         help='TEST HOOK: rollout index I of every config crashes (see the module docstring)')
 
@@ -87,12 +95,47 @@ def _parse_inject(spec: Optional[str]) -> tuple[Optional[int], str]:
     return int(index_text), mode
 
 
+def parse_planner_params(specs: list[str]) -> dict:
+    """``KEY=VALUE`` strings -> AvplugParams overrides, each value converted to the field's type (bool: true/false,
+    1/0, yes/no, on/off) and the whole set validated like the planner does. ValueError with one line otherwise."""
+    import dataclasses
+
+    from avplug_nodes.core.view_planner import AvplugParams, validate_params
+
+    fields = {f.name: f for f in dataclasses.fields(AvplugParams)}
+    defaults = AvplugParams()
+    out: dict = {}
+    for spec in specs or []:
+        key, sep, text = spec.partition('=')
+        key, text = key.strip(), text.strip()
+        if not sep or not key:
+            raise ValueError(f'--planner-param must be KEY=VALUE, got {spec!r}')
+        if key not in fields:
+            raise ValueError(f'--planner-param: unknown AvplugParams key {key!r} (known: {", ".join(sorted(fields))})')
+        kind = type(getattr(defaults, key))
+        if kind is bool:
+            low = text.lower()
+            if low not in ('true', 'false', '1', '0', 'yes', 'no', 'on', 'off'):
+                raise ValueError(f'--planner-param {key} needs a boolean (true/false), got {text!r}')
+            value = low in ('true', '1', 'yes', 'on')
+        else:
+            try:
+                value = kind(text) if kind is not int else int(text, 10)
+            except ValueError:
+                raise ValueError(f'--planner-param {key} needs a{"n" if kind is int else ""} '
+                                 f'{kind.__name__}, got {text!r}') from None
+        out[key] = value
+    validate_params(AvplugParams(**out))  # ValueError naming the out-of-range parameter
+    return out
+
+
 def build_configs(args: argparse.Namespace) -> list[dict]:
     """The rollout configs (plain dicts of RolloutConfig fields), configuration-major, in table order."""
     scenes = SCENES if args.scene == 'all' else (args.scene,)
     tiers = TIERS if args.tier == 'all' else (int(args.tier),)
     policies = ('gridsearch', 'avplug') if args.policy == 'all' else (args.policy,)
     inject_index, inject_mode = _parse_inject(args.inject_failure)
+    planner_params = parse_planner_params(getattr(args, 'planner_param', []))
     configs = []
     for scene in scenes:
         for tier in tiers:
@@ -104,6 +147,7 @@ def build_configs(args: argparse.Namespace) -> list[dict]:
                         'scene_file': args.scene_file, 'max_steps': args.max_steps,
                         'detector': args.detector, 'execute_grasp': not args.no_execute,
                         'inject_failure': inject_mode if inject_index == i else None,
+                        'planner_params': dict(planner_params),
                     })
     return configs
 
@@ -316,13 +360,16 @@ def main(args: argparse.Namespace) -> int:
     summary = {
         'configs': rows, 'rollouts_per_config': args.rollouts, 'seed': args.seed, 'jobs': args.jobs,
         'backend': args.backend, 'scene_file': args.scene_file, 'max_steps': args.max_steps,
-        'detector': args.detector, 'wall_s': round(wall_s, 2), 'cpu_count': os.cpu_count(),
+        'detector': args.detector, 'planner_params': parse_planner_params(args.planner_param),
+        'wall_s': round(wall_s, 2), 'cpu_count': os.cpu_count(),
         'load_avg_1min': [round(load_before, 2), round(os.getloadavg()[0], 2)],
     }
     (out / 'results.json').write_text(json.dumps({'rollouts': records, 'summary': summary}, indent=1) + '\n')
     table = format_table(rows)
     header = (f'Rollouts: {args.rollouts} per configuration, seed {args.seed}, {args.jobs} jobs ({args.backend}), '
-              f'{wall_s:.0f} s wall, load {load_before:.1f} -> {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs.\n\n')
+              f'{wall_s:.0f} s wall, load {load_before:.1f} -> {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs.'
+              + (' Planner params: ' + ', '.join(f'{k}={v}' for k, v in summary['planner_params'].items()) + '.'
+                 if summary['planner_params'] else '') + '\n\n')
     (out / 'table.md').write_text(header + table)
     plot_boxes(records, 'steps', out / 'steps.png')
     plot_boxes(records, 'distance_m', out / 'distance.png')
