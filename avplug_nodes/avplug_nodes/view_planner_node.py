@@ -24,6 +24,7 @@ request can wait for the inputs of its stamp while they arrive.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 import time
@@ -53,7 +54,7 @@ from avplug_msgs_py.status import json_to_string_msg
 from avplug_nodes.core.grid_search import GridSearchPlanner
 from avplug_nodes.core.occupancy_map import OccupancyMap
 from avplug_nodes.core.sphere import SCENE_SPHERES, View, ViewSphere
-from avplug_nodes.core.view_planner import AvplugParams, AvplugPlanner
+from avplug_nodes.core.view_planner import AvplugParams, AvplugPlanner, validate_params
 
 DEFAULT_MESH = Path(__file__).resolve().parent / 'models' / 'a19_bulb.stl'
 POLICIES = ('avplug', 'gridsearch')
@@ -77,15 +78,8 @@ class ViewPlannerNode(Node):
         self.declare_parameter('scene', 'tabletop')
         for name in ('sphere_radius_m', 'theta_min_deg', 'theta_max_deg', 'phi_min_deg', 'phi_max_deg'):
             self.declare_parameter(name, math.nan)
-        self.declare_parameter('alpha', d.alpha)
-        self.declare_parameter('num_candidate_locations', d.num_candidate_locations)
-        self.declare_parameter('num_outward_directions', d.num_outward_directions)
-        self.declare_parameter('num_cone_rays', d.num_cone_rays)
-        self.declare_parameter('fov_cone_half_angle_deg', d.fov_cone_half_angle_deg)
-        self.declare_parameter('partial_distance_threshold_m', d.partial_distance_threshold_m)
-        self.declare_parameter('occlusion_aware_gain', d.occlusion_aware_gain)
-        self.declare_parameter('max_candidate_views', d.max_candidate_views)
-        self.declare_parameter('max_ranked_views', d.max_ranked_views)
+        for f in dataclasses.fields(AvplugParams):  # every planner knob is a parameter, with the core's default
+            self.declare_parameter(f.name, getattr(d, f.name))
         self.declare_parameter('grid_step_deg', 5.0)
         self.declare_parameter('target_mesh_path', '')
         self.declare_parameter('seed', 0)
@@ -99,18 +93,10 @@ class ViewPlannerNode(Node):
         self.seed = int(gp('seed').value)
         self.wait_timeout_s = float(gp('wait_timeout_s').value)
         if self.policy == 'avplug':
-            params = AvplugParams(
-                alpha=float(gp('alpha').value),
-                num_candidate_locations=int(gp('num_candidate_locations').value),
-                num_outward_directions=int(gp('num_outward_directions').value),
-                num_cone_rays=int(gp('num_cone_rays').value),
-                fov_cone_half_angle_deg=float(gp('fov_cone_half_angle_deg').value),
-                partial_distance_threshold_m=float(gp('partial_distance_threshold_m').value),
-                occlusion_aware_gain=bool(gp('occlusion_aware_gain').value),
-                max_candidate_views=int(gp('max_candidate_views').value),
-                max_ranked_views=int(gp('max_ranked_views').value))
-            if not 0.0 <= params.alpha <= 1.0:
-                raise ValueError(f'parameter alpha: expected 0 <= alpha <= 1, got {params.alpha}')
+            # typed like the core's defaults (a YAML 1 for a float field arrives as int)
+            params = AvplugParams(**{f.name: type(getattr(d, f.name))(gp(f.name).value)
+                                     for f in dataclasses.fields(AvplugParams)})
+            validate_params(params)  # ValueError naming the parameter -> one line, exit 2
             self.planner = AvplugPlanner(self.sphere, self._load_mesh(str(gp('target_mesh_path').value)), params)
         else:
             self.planner = GridSearchPlanner(self.sphere, float(gp('grid_step_deg').value))
