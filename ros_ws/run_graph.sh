@@ -55,6 +55,8 @@ rm -f "$RESULT"
 
 # --- DDS isolation --------------------------------------------------------------------------------------------
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+# camera-sized messages through a large shared-memory segment instead of lossy UDP fragments (see the file)
+export FASTRTPS_DEFAULT_PROFILES_FILE="${FASTRTPS_DEFAULT_PROFILES_FILE:-$ROOT/avplug_msgs_py/avplug_msgs_py/config/fastdds_large_data.xml}"
 export RMW_IMPLEMENTATION="${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}"
 export PYTHONUNBUFFERED=1
 export NUMBA_CACHE_DIR="${NUMBA_CACHE_DIR:-$ROOT/.numba_cache}"

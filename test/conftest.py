@@ -34,6 +34,10 @@ def pytest_configure(config):
         _domain_cm = domain_id()
         os.environ['ROS_DOMAIN_ID'] = str(_domain_cm.__enter__())
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    # 640x480 camera messages through shared memory, not lossy UDP fragments (see the profile's comment)
+    from avplug_msgs_py import FASTDDS_PROFILES_FILE
+
+    os.environ.setdefault('FASTRTPS_DEFAULT_PROFILES_FILE', FASTDDS_PROFILES_FILE)
     os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
     os.environ.setdefault('PYTHONUNBUFFERED', '1')
 

@@ -23,3 +23,9 @@ Codecs (every decode validates and raises :class:`MessageDecodeError` naming the
 Decoded arrays are zero-copy, read-only views of ``msg.data`` wherever the layout allows: ``.copy()`` to modify.
 """
 from avplug_msgs_py.errors import MessageDecodeError  # noqa: F401
+
+import os as _os
+
+# Fast DDS transport profile for one-machine graphs with 640x480 camera messages (see the file's comment): the
+# launcher and the test suite export FASTRTPS_DEFAULT_PROFILES_FILE=FASTDDS_PROFILES_FILE unless it is already set.
+FASTDDS_PROFILES_FILE = _os.path.join(_os.path.dirname(__file__), 'config', 'fastdds_large_data.xml')

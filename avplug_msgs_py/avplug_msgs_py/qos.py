@@ -3,9 +3,11 @@
 * ``SENSOR_DATA_QOS`` — what the nodes SUBSCRIBE to camera streams with (images, camera info, clouds, camera pose):
   best effort, keep last 5, volatile, the same as rclpy's ``qos_profile_sensor_data`` (issue 2: sensor-data QoS on the
   subscriber side). A late frame is worth less than the next one.
-* ``CAMERA_PUBLISHER_QOS`` — what sim_bridge (a camera driver) PUBLISHES camera streams with: reliable, keep last 5,
-  volatile. A reliable writer matches the nodes' best-effort readers (they stay best effort) and lets a reliable
-  reader — the bag recorder, which subscribes with the QoS each publisher offers, as rosbag2 does — get every frame.
+* ``CAMERA_PUBLISHER_QOS`` — what sim_bridge (a camera driver) PUBLISHES camera streams with: the sensor-data
+  profile too (best effort, keep last 5). Camera messages are large (a 640x480 cloud is 3.7 MB): with Fast DDS's
+  default 512 KB shared-memory segment they went out as UDP fragments and best-effort readers lost whole frames on a
+  loaded machine; ``avplug_msgs_py.FASTDDS_PROFILES_FILE`` (exported by the launcher and the tests) gives every
+  participant a segment that carries them through shared memory instead.
 * ``LATCHED_QOS`` — maps, plans, chosen views, status: reliable, transient local, keep last 1, so a subscriber that
   joins late (RViz, a test) still gets the latest value.
 * ``RELIABLE_QOS`` — everything else that must not be dropped: reliable, volatile, keep last 10.
@@ -29,8 +31,7 @@ LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=R
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 RELIABLE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.VOLATILE)
-CAMERA_PUBLISHER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.RELIABLE,
-                                  durability=DurabilityPolicy.VOLATILE)
+CAMERA_PUBLISHER_QOS = SENSOR_DATA_QOS
 
 # The (subscriber-side) profile of every topic of names.py (looked up by name so a missing constant does not break
 # the import). Camera topics are published with CAMERA_PUBLISHER_QOS (see the module docstring).
