@@ -71,6 +71,7 @@ class SuctionGraspPlannerNode(Node):
         self.publish_markers = bool(self.declare_parameter('publish_markers', True).value)
         self.buffer = StampedFrameBuffer(('depth', 'pose', 'mask'),
                                          int(self.declare_parameter('buffer_stamps', 16).value))
+        self._waiting_for_info: Optional[tuple] = None  # (stamp, parts) of a frame that came before any info
         self.latest: Optional[dict] = None  # {'stamp', 'depth', 'mask', 'pose', 'intrinsics', 'frame_id'}
         self._answer_cache: Optional[tuple[int, Trigger.Response]] = None
 
@@ -137,13 +138,18 @@ class SuctionGraspPlannerNode(Node):
         stamp, intr = self._decode(names.DEPTH_CAMERA_INFO_TOPIC, msg, camera_info_to_intrinsics)
         if stamp is not None:
             self.buffer.add_info(stamp, intr)
+            waiting, self._waiting_for_info = self._waiting_for_info, None
+            if waiting is not None:  # a complete frame came before any camera info: finish it now
+                self._complete(*waiting)
 
     def _complete(self, stamp: int, parts: dict) -> None:
         depth, frame_id = parts['depth']
         mask = parts['mask']
         intr = self.buffer.info_for(stamp)
         if intr is None:
-            self.get_logger().warning(f'frame {stamp}: dropped, no {names.DEPTH_CAMERA_INFO_TOPIC} received yet')
+            # best effort: the first camera info can trail the first complete frame; keep the newest such frame
+            # until one arrives (frames are deduplicated by stamp, so a dropped frame would never come back)
+            self._waiting_for_info = (stamp, parts)
             return
         shape = (intr.height, intr.width)
         if depth.shape != shape or mask.shape != shape:
