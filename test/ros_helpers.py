@@ -69,13 +69,21 @@ class RosTestContext:
                 rclpy.shutdown(context=self.context)
 
 
+def default_signals() -> None:
+    """preexec_fn: SIGINT and SIGTERM back to their defaults in the child. A process started in the background of a
+    non-interactive shell (as CI may start the suite) inherits SIGINT ignored, and POSIX shells cannot trap a signal
+    that was ignored on entry: a test that sends SIGINT must not depend on how pytest itself was started."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
 class NodeProcess:
     def __init__(self, name: str, argv: list[str], log_path: Path, env: dict):
         self.name = name
         self.log_path = log_path
         self._log = open(log_path, 'wb')
         self.proc = subprocess.Popen(argv, stdout=self._log, stderr=subprocess.STDOUT, env=env,
-                                     start_new_session=True)
+                                     start_new_session=True, preexec_fn=default_signals)
 
     @property
     def pid(self) -> int:

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from avplug_msgs_py import names
+from ros_helpers import default_signals
 from graph_helpers import (CONTRACT_KEYS, LAUNCHER, NODES, EPISODE_TIMEOUT_S, node_ros_args, pid_alive, run_launcher,
                            started_children, wait_until)
 
@@ -120,7 +121,7 @@ def test_graph_launcher_stops_every_child_on_sigint(tmp_path):
     with open(err_path, 'w') as err, open(tmp_path / 'launcher.out', 'w') as stdout:
         proc = subprocess.Popen(['bash', str(LAUNCHER), '--scene', 'tabletop', '--tier', '1', '--seed', '0',
                                  '--policy', 'avplug', '--out', str(out), '--grace', '5', '--no-report'],
-                                stdout=stdout, stderr=err, start_new_session=True)
+                                stdout=stdout, stderr=err, start_new_session=True, preexec_fn=default_signals)
         try:
             # every child started and alive; interrupt at once, while the executive still waits for the graph to come
             # up (node warm-ups take seconds), so the episode cannot have finished first (a quiet machine runs a
