@@ -5,7 +5,9 @@ Service ``names.PLAN_VIEW_SERVICE`` — ``nav_msgs/srv/GetPlan``:
     v_{t-1} of the objective; after a ``PLANNER_RESET_SERVICE`` call it is the episode's initial view).
   * ``request.goal.header.stamp``: the stamp of the frame whose map and target points the plan must include. The node
     waits (bounded by its ``wait_timeout_s`` parameter) until a map and target points with stamps >= it have arrived;
-    a zero stamp means "whatever arrived" (still waits for a first map). ``goal.pose`` and ``tolerance`` are unused.
+    a zero stamp means "whatever arrived" (still waits for a first map). ``goal.pose`` is unused.
+  * ``request.tolerance``: the map resolution (m) the plan must be made on, 0 = any: after the executive switched the
+    mapper's resolution (the seed's 1 cm / 3 cm rule) the planner waits for a map of that resolution.
   * ``response.plan``: nav_msgs/Path, ``header.frame_id = 'world'``, ``header.stamp`` = the stamp planned on;
     ``poses`` = ranked views, best first, each the camera optical pose T_world_camera of ``View.pose()`` (no roll,
     optical axis through the look-at point c on z = 0, so ``View.from_pose`` recovers (p, c)). GridSearch returns
@@ -72,10 +74,11 @@ def look_at_of_pose(T_world_camera: np.ndarray) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------------------------------------- request
-def make_plan_request(current_pose, stamp_ns: int = 0) -> GetPlan.Request:
+def make_plan_request(current_pose, stamp_ns: int = 0, resolution_m: float = 0.0) -> GetPlan.Request:
     """GetPlan request: start = the current camera pose (a View or 4x4 T_world_camera), goal stamp = the frame stamp
-    the plan must include (0: no requirement)."""
+    the plan must include (0: no requirement), tolerance = the map resolution it must use (0: any)."""
     req = GetPlan.Request()
+    req.tolerance = float(resolution_m)
     req.start.header = Header(frame_id=names.WORLD_FRAME, stamp=to_stamp(int(stamp_ns)))
     req.start.pose = matrix_to_pose(_as_matrix(current_pose))
     req.goal.header = Header(frame_id=names.WORLD_FRAME, stamp=to_stamp(int(stamp_ns)))

@@ -50,7 +50,7 @@ from avplug_msgs_py.errors import MessageDecodeError
 from avplug_msgs_py.point_cloud2 import cloud_to_xyz
 from avplug_msgs_py.pose import pose_stamped_to_matrix
 from avplug_msgs_py.qos import LATCHED_QOS, RELIABLE_QOS, SENSOR_DATA_QOS, qos_for_topic
-from avplug_msgs_py.stamps import ns_to_stamp, stamp_to_ns
+from avplug_msgs_py.stamps import stamp_to_ns
 from avplug_msgs_py.status import json_to_string_msg, string_msg_to_json
 from avplug_nodes.core.episode import (DEFAULT_MAX_STEPS, EpisodeResult, MoveOutcome, Observation, run_episode)
 from avplug_nodes.core.sphere import SCENE_SPHERES, View
@@ -383,8 +383,9 @@ class ArmExecutive(Node):
         raise AssertionError('unreachable')
 
     def _plan_view_once(self) -> ViewPlan:
-        req = plan_msgs.make_plan_request(self._current_T(), int(self._latest_stamp_ns or 0))
-        req.tolerance = float(self._resolution_m or 0.0)  # the planner waits for a map of this resolution (0: any)
+        # the planner waits for a map of the resolution the executive asked the mapper for (0: any)
+        req = plan_msgs.make_plan_request(self._current_T(), int(self._latest_stamp_ns or 0),
+                                          float(self._resolution_m or 0.0))
         t_call = time.monotonic()
         resp = self._call(self._view_cli, req, self.plan_view_timeout_s, 'plan view')
         views = plan_msgs.path_to_views(resp.plan)

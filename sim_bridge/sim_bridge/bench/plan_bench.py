@@ -141,16 +141,7 @@ def main(args) -> int:
         return planners[key][0]
 
     source = 'synthetic' if args.synthetic else 'sim'
-    maps = None
-    if not args.synthetic:
-        try:
-            import sim_bridge.world  # noqa: F401
-            maps = _sim_maps(args, factory)
-        except ImportError as exc:
-            print(f'# SimWorld unavailable ({exc}); constructed maps instead')
-            source = 'synthetic'
-    if maps is None:
-        maps = _synthetic_maps(args, factory)
+    maps = _synthetic_maps(args, factory) if args.synthetic else _sim_maps(args, factory)
 
     stage_samples = {s: [] for s in STAGES}
     plain_ms, same_best, gain_diff, gains_aware, gains_plain, full_ms = [], [], [], [], [], []
