@@ -77,33 +77,29 @@ def test_contract_executables_declared():
     assert 'avplug-bench' in console_scripts('sim_bridge')
 
 
+def imported_modules(path: Path) -> list[str]:
+    """Every module a Python file imports (absolute names, from its AST)."""
+    names = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            names += [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            names.append(node.module)
+    return names
+
+
 def test_robot_side_never_imports_the_simulator():
     """Dependencies point one way: avplug_nodes and avplug_msgs_py never import sim_bridge or pybullet."""
-    offenders = []
-    for package in ('avplug_nodes', 'avplug_msgs_py'):
-        for path in (ROOT / package / package).rglob('*.py'):
-            for node in ast.walk(ast.parse(path.read_text())):
-                names = []
-                if isinstance(node, ast.Import):
-                    names = [a.name for a in node.names]
-                elif isinstance(node, ast.ImportFrom) and node.module:
-                    names = [node.module]
-                offenders += [f'{path.relative_to(ROOT)}: {n}' for n in names
-                              if n.split('.')[0] in ('sim_bridge', 'pybullet')]
+    offenders = [f'{path.relative_to(ROOT)}: {n}'
+                 for package in ('avplug_nodes', 'avplug_msgs_py') for path in (ROOT / package / package).rglob('*.py')
+                 for n in imported_modules(path) if n.split('.')[0] in ('sim_bridge', 'pybullet')]
     assert not offenders, offenders
 
 
 def test_cores_are_ros_free():
-    offenders = []
-    for path in (ROOT / 'avplug_nodes' / 'avplug_nodes' / 'core').rglob('*.py'):
-        for node in ast.walk(ast.parse(path.read_text())):
-            names = []
-            if isinstance(node, ast.Import):
-                names = [a.name for a in node.names]
-            elif isinstance(node, ast.ImportFrom) and node.module:
-                names = [node.module]
-            offenders += [f'{path.name}: {n}' for n in names if n.split('.')[0] in (
-                'rclpy', 'sensor_msgs', 'geometry_msgs', 'nav_msgs', 'std_msgs', 'std_srvs', 'visualization_msgs')]
+    ros = ('rclpy', 'sensor_msgs', 'geometry_msgs', 'nav_msgs', 'std_msgs', 'std_srvs', 'visualization_msgs')
+    offenders = [f'{path.name}: {n}' for path in (ROOT / 'avplug_nodes' / 'avplug_nodes' / 'core').rglob('*.py')
+                 for n in imported_modules(path) if n.split('.')[0] in ros]
     assert not offenders, offenders
 
 
