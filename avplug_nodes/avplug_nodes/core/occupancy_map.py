@@ -543,7 +543,10 @@ def slice_of_states(states: np.ndarray, corner_m: np.ndarray, resolution_m: floa
 
 
 class GridGeometry:
-    """Geometry of a map over a regular voxel grid (shared by both backends): needs ``_corner``, ``_shape``, ``_res``."""
+    """Geometry of a map over a regular voxel grid and the queries on its state grid, shared by both backends.
+
+    A backend provides ``_corner``, ``_shape``, ``_res`` and ``_state_grid()`` (int8 [ix, iy, iz] states).
+    """
 
     _corner: np.ndarray
     _shape: tuple
@@ -572,6 +575,24 @@ class GridGeometry:
     def bounds_max_m(self) -> np.ndarray:
         """Outer faces of the grid (m), max side."""
         return self._corner + np.asarray(self._shape) * self._res
+
+    def voxel_centers(self, indices: np.ndarray) -> np.ndarray:
+        """(N, 3) int [ix, iy, iz] -> (N, 3) float64 world centres (m)."""
+        return self._corner + (np.asarray(indices, dtype=np.float64) + 0.5) * self._res
+
+    def occupied_centers(self) -> np.ndarray:
+        """(K, 3) float64 world centres (m) of the occupied voxels."""
+        return self.voxel_centers(np.argwhere(self._state_grid() == OCCUPIED))
+
+    def support_plane_slice(self) -> SupportPlaneSlice:
+        """The voxel layer containing z = 0 (a slice, not a projection)."""
+        return slice_of_states(self._state_grid(), self._corner, self._res)
+
+    def raycast(self, origins: np.ndarray, directions: np.ndarray, max_lengths=np.inf,
+                stop_at_unknown: bool = False) -> RaycastResult:
+        """First occupied voxel along each ray and the unknown voxels before it; see :func:`raycast_states`."""
+        return raycast_states(self._state_grid(), self._corner, self._res, origins, directions, max_lengths,
+                              stop_at_unknown)
 
 
 class OccupancyMap(GridGeometry):
@@ -633,10 +654,6 @@ class OccupancyMap(GridGeometry):
         """Bytes of the map's arrays (log-odds, state cache, per-scan marks)."""
         return int(self._logodds.nbytes + self._mark.nbytes + self._seen.nbytes + self._states.nbytes)
 
-    def voxel_centers(self, indices: np.ndarray) -> np.ndarray:
-        """(N, 3) int [ix, iy, iz] -> (N, 3) float64 world centres (m)."""
-        return self._corner + (np.asarray(indices, dtype=np.float64) + 0.5) * self._res
-
     # ------------------------------------------------------------------------------------------- updates
     def insert_scan(self, points_world: np.ndarray, origin_world: ArrayLike3) -> None:
         """Insert one scan: (N, 3) world points (m) seen from the sensor origin (3,) (m). NaN/inf dropped."""
@@ -695,20 +712,6 @@ class OccupancyMap(GridGeometry):
     def states(self, points: np.ndarray) -> np.ndarray:
         """int8 (N,) state at each (N, 3) world point (m); outside the grid or non-finite -> -1."""
         return lookup_states(self._state_grid(), self._corner, self._res, points)
-
-    def occupied_centers(self) -> np.ndarray:
-        """(K, 3) float64 world centres (m) of the occupied voxels."""
-        return self.voxel_centers(np.argwhere(self._state_grid() == OCCUPIED))
-
-    def support_plane_slice(self) -> SupportPlaneSlice:
-        """The voxel layer containing z = 0 (a slice, not a projection)."""
-        return slice_of_states(self._state_grid(), self._corner, self._res)
-
-    def raycast(self, origins: np.ndarray, directions: np.ndarray, max_lengths=np.inf,
-                stop_at_unknown: bool = False) -> RaycastResult:
-        """First occupied voxel along each ray and the unknown voxels before it; see :func:`raycast_states`."""
-        return raycast_states(self._state_grid(), self._corner, self._res, origins, directions, max_lengths,
-                              stop_at_unknown)
 
     # ------------------------------------------------------------------------------------------- wire form
     @classmethod

@@ -17,9 +17,7 @@ from __future__ import annotations
 import numpy as np
 import octomap
 
-from avplug_nodes.core.occupancy_map import (ArrayLike3, GridGeometry, RaycastResult, SupportPlaneSlice,
-                                             grid_geometry,
-                                             lookup_states, raycast_states, slice_of_states)
+from avplug_nodes.core.occupancy_map import ArrayLike3, GridGeometry, grid_geometry, lookup_states
 
 
 class OctomapOccupancyMap(GridGeometry):
@@ -121,15 +119,3 @@ class OctomapOccupancyMap(GridGeometry):
             out[inside] = np.asarray(self._tree.getLabels(np.ascontiguousarray(centres)), dtype=np.int8)
         return out
 
-    def occupied_centers(self) -> np.ndarray:
-        """(K, 3) float64 world centres (m) of the occupied workspace voxels."""
-        idx = np.argwhere(self._state_grid() == 1)
-        return self._corner + (idx + 0.5) * self._res
-
-    def support_plane_slice(self) -> SupportPlaneSlice:
-        return slice_of_states(self._state_grid(), self._corner, self._res)
-
-    def raycast(self, origins: np.ndarray, directions: np.ndarray, max_lengths=np.inf,
-                stop_at_unknown: bool = False) -> RaycastResult:
-        return raycast_states(self._state_grid(), self._corner, self._res, origins, directions, max_lengths,
-                              stop_at_unknown)
