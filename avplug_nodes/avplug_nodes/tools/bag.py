@@ -33,6 +33,7 @@ from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
 from avplug_msgs_py import names
+from avplug_nodes.tools.cli import OneLineArgumentParser
 
 NS_PER_S = 1_000_000_000
 _TYPESTORE = None
@@ -488,9 +489,6 @@ def _info(args) -> int:
 
 
 # --- CLI ---------------------------------------------------------------------------------------------------------
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):  # one line, non-zero
-        self.exit(2, f'{self.prog}: {message}\n')
 
 
 def _positive(text: str) -> float:
@@ -521,8 +519,9 @@ def _non_negative_int(text: str) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog='avplug-bag', description='rosbag2 (MCAP) record / play / info for the AVPLUG graph')
-    sub = parser.add_subparsers(dest='command', metavar='COMMAND', parser_class=_Parser)
+    parser = OneLineArgumentParser(prog='avplug-bag',
+                                   description='rosbag2 (MCAP) record / play / info for the AVPLUG graph')
+    sub = parser.add_subparsers(dest='command', metavar='COMMAND', parser_class=OneLineArgumentParser)
     sub.required = True
     rec = sub.add_parser('record', help='record topics of the graph into a new bag folder')
     rec.add_argument('--out', required=True, help='bag folder to create (must not exist)')

@@ -16,7 +16,6 @@ Frames: world (metres); a step's images are those whose header stamp equals the 
 """
 from __future__ import annotations
 
-import argparse
 import base64
 import html
 import io
@@ -30,6 +29,7 @@ import numpy as np
 
 from avplug_msgs_py import names
 from avplug_nodes.core.sphere import SCENE_SPHERES, View
+from avplug_nodes.tools.cli import OneLineArgumentParser
 
 NOT_RECORDED = 'not recorded'
 
@@ -322,13 +322,11 @@ def write_report(bag_path, out_path, scene: Optional[str] = None) -> Path:
     return out
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):
-        self.exit(2, f'{self.prog}: {message}\n')
 
 
 def main(argv=None) -> int:
-    parser = _Parser(prog='avplug-report', description='self-contained HTML report of an AVPLUG episode bag')
+    parser = OneLineArgumentParser(prog='avplug-report',
+                                   description='self-contained HTML report of an AVPLUG episode bag')
     parser.add_argument('bag', help='rosbag2 folder (MCAP) of the episode')
     parser.add_argument('--out', required=True, help='HTML file to write')
     parser.add_argument('--scene', choices=sorted(SCENE_SPHERES), default=None,
