@@ -3,9 +3,15 @@ SHELL := /bin/bash
 VENV := .venv
 PY := $(VENV)/bin/python
 SCENE ?= tabletop
+TARGET ?= a19_bulb
 TIER ?= 1
 SEED ?= 0
 POLICY ?= avplug
+# LIVE=1: also serve the Foxglove live view (avplug_live, ws://127.0.0.1:8765; LIVE_PORT=N for another port)
+# TARGET=mug|cracker_box|mustard_bottle: another known target; SIM_TIME=1: the graph on simulated time (/clock)
+LIVE ?=
+LIVE_PORT ?=
+SIM_TIME ?=
 BENCH_OUT ?= bench_out
 PYTEST_ARGS ?=
 
@@ -20,7 +26,8 @@ test: venv
 	if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests — that is a failure" >&2; exit 1; fi; exit $$rc
 
 demo: venv
-	@bash ros_ws/run_graph.sh --scene $(SCENE) --tier $(TIER) --seed $(SEED) --policy $(POLICY)
+	@bash ros_ws/run_graph.sh --scene $(SCENE) --tier $(TIER) --seed $(SEED) --policy $(POLICY) --target $(TARGET) \
+	  $(if $(filter 1,$(LIVE)),--live $(if $(LIVE_PORT),--live-port $(LIVE_PORT))) $(if $(filter 1,$(SIM_TIME)),--use-sim-time)
 
 bench: venv
 	@$(VENV)/bin/avplug-bench rollouts --scene all --tier all --policy all --rollouts 6 --seed 0 --jobs 2 --out $(BENCH_OUT)

@@ -10,6 +10,8 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),
+        # FASTRTPS_DEFAULT_PROFILES_FILE on a real install (run_graph.sh --mode ros2, avplug.launch.py)
+        ('share/' + PACKAGE + '/config', ['avplug_msgs_py/config/fastdds_large_data.xml']),
     ],
     install_requires=['setuptools', 'numpy'],
     zip_safe=True,

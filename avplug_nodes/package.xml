@@ -15,16 +15,23 @@
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>        <!-- /clock (use_sim_time) -->
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-opencv</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>       <!-- parameter descriptors, the mapper's parameter service -->
+  <!-- launch/avplug.launch.py (`ros2 launch avplug_nodes avplug.launch.py`) -->
+  <exec_depend>ros2launch</exec_depend>
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>   <!-- avplug-report figures -->
   <!-- pip-only packages, through rosdep's pip keys (docker/requirements pins the versions) -->
   <exec_depend>python3-trimesh-pip</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
-  <!-- numba, octomap-python and mcap have no rosdep key: docker/requirements installs them with pip -->
+  <!-- numba, octomap-python, mcap and foxglove-sdk (avplug_live, the Foxglove live view: import foxglove) have no
+       rosdep key: docker/requirements installs them with pip -->
 
   <test_depend>python3-pytest</test_depend>
 

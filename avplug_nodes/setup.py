@@ -10,6 +10,9 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),
+        # the real-install paths: `ros2 launch avplug_nodes avplug.launch.py`; run_graph.sh --mode ros2's params file
+        ('share/' + PACKAGE + '/launch', ['launch/avplug.launch.py']),
+        ('share/' + PACKAGE + '/config', ['avplug_nodes/config/avplug.yaml']),
     ],
     install_requires=['setuptools', 'numpy'],
     zip_safe=True,
@@ -24,6 +27,7 @@ setup(
         'view_planner = avplug_nodes.entry_points:view_planner',
         'suction_grasp_planner = avplug_nodes.entry_points:suction_grasp_planner',
         'arm_executive = avplug_nodes.entry_points:arm_executive',
+        'avplug_live = avplug_nodes.entry_points:avplug_live',  # the Foxglove live view
         'avplug-bag = avplug_nodes.entry_points:avplug_bag',
         'avplug-report = avplug_nodes.entry_points:avplug_report',
         # the DDS round-trip probes of the foundation tests: a 640x480 PointCloud2 between two processes

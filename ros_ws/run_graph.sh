@@ -4,13 +4,22 @@
 #
 # usage: ros_ws/run_graph.sh [--scene tabletop|counter] [--tier 1|2|3] [--seed N] [--policy P] [--out DIR]
 #                            [--params FILE] [--timeout S] [--grace S] [--no-bag] [--no-report] [--respawn]
-#                            [--mode auto|venv|ros2]
+#                            [--mode auto|venv|ros2] [--live] [--live-port N]
+#                            [--target a19_bulb|mug|cracker_box|mustard_bottle] [--use-sim-time]
 #   --policy    avplug | gridsearch | random | nbv (the view_planner's policy)
+#   --target    the known target: sim_bridge places it, view_planner gets its packaged model (default a19_bulb)
+#   --use-sim-time  every node (and the recorder) runs on simulated time: sim_bridge publishes /clock, frames and
+#               bag times are simulated (a move lasts its length over sim_bridge's tool_speed_m_s)
 #   --mode      venv: the console scripts of .venv/bin; ros2: `ros2 run <pkg> <exe>` from a sourced, colcon-built
 #               workspace (a real Jazzy install); auto (default): ros2 when the avplug packages are on the ROS
 #               package path, else venv. A half-sourced workspace (ros2 found, the avplug packages not) is refused.
 #   --respawn   a node that dies mid-episode is started again (launch's respawn=True); without it the episode is
 #               stopped at once and the result names the node.
+#   --live      also start the live view, avplug_live (avplug_nodes; Foxglove WebSocket protocol) with
+#               `-p port:=N` (--live-port, default 8765); refused when that executable is not installed. Its exit
+#               does not end the episode (restarted with --respawn).
+#   The ROS 2 launch file avplug_nodes/launch/avplug.launch.py starts the same graph (`ros2 launch avplug_nodes
+#   avplug.launch.py scene:=counter ...` on a real install).
 #
 # DDS traffic is isolated: ROS_DOMAIN_ID from the environment, else a free one reserved (domain_coordinator) for the
 # graph's lifetime; discovery LOCALHOST. Every child runs in its own process group and is stopped through it (SIGINT,
@@ -27,8 +36,8 @@ trap 'on_signal TERM' TERM
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 VENV_BIN="$ROOT/.venv/bin"
 
-SCENE=tabletop TIER=1 SEED=0 POLICY=avplug OUT='' PARAMS='' MODE=auto
-TIMEOUT_S=120 GRACE_S=5 BAG=1 REPORT=1 RESPAWN=0
+SCENE=tabletop TIER=1 SEED=0 POLICY=avplug TARGET=a19_bulb OUT='' PARAMS='' MODE=auto SIM_TIME=false
+TIMEOUT_S=120 GRACE_S=5 BAG=1 REPORT=1 RESPAWN=0 LIVE=0 LIVE_PORT=8765
 
 die() { echo "run_graph.sh: $*" >&2; exit 2; }
 while [ $# -gt 0 ]; do
@@ -37,6 +46,8 @@ while [ $# -gt 0 ]; do
     --tier) TIER="${2:-}"; shift 2 || die "--tier needs a value" ;;
     --seed) SEED="${2:-}"; shift 2 || die "--seed needs a value" ;;
     --policy) POLICY="${2:-}"; shift 2 || die "--policy needs a value" ;;
+    --target) TARGET="${2:-}"; shift 2 || die "--target needs a value" ;;
+    --use-sim-time) SIM_TIME=true; shift ;;
     --out) OUT="${2:-}"; shift 2 || die "--out needs a value" ;;
     --params) PARAMS="${2:-}"; shift 2 || die "--params needs a value" ;;
     --timeout) TIMEOUT_S="${2:-}"; shift 2 || die "--timeout needs a value" ;;
@@ -45,7 +56,9 @@ while [ $# -gt 0 ]; do
     --no-bag) BAG=0; shift ;;
     --no-report) REPORT=0; shift ;;
     --respawn) RESPAWN=1; shift ;;
-    -h|--help) sed -n '2,22p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    --live) LIVE=1; shift ;;
+    --live-port) LIVE_PORT="${2:-}"; shift 2 || die "--live-port needs a value" ;;
+    -h|--help) awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "${BASH_SOURCE[0]}"; exit 0 ;;
     *) die "unknown argument '$1' (see --help)" ;;
   esac
 done
@@ -53,9 +66,12 @@ case "$SCENE" in tabletop|counter) ;; *) die "--scene must be tabletop or counte
 case "$TIER" in 1|2|3) ;; *) die "--tier must be 1, 2 or 3, got '$TIER'" ;; esac
 [[ "$SEED" =~ ^[0-9]+$ ]] || die "--seed must be a non-negative integer, got '$SEED'"
 case "$POLICY" in avplug|gridsearch|random|nbv) ;; *) die "--policy must be avplug, gridsearch, random or nbv, got '$POLICY'" ;; esac
+case "$TARGET" in a19_bulb|mug|cracker_box|mustard_bottle) ;; *) die "--target must be a19_bulb, mug, cracker_box or mustard_bottle, got '$TARGET'" ;; esac
 [[ "$TIMEOUT_S" =~ ^[0-9]+$ ]] && [ "$TIMEOUT_S" -gt 0 ] || die "--timeout must be a positive integer (s), got '$TIMEOUT_S'"
 [[ "$GRACE_S" =~ ^[0-9]+$ ]] || die "--grace must be a non-negative integer (s), got '$GRACE_S'"
 case "$MODE" in auto|venv|ros2) ;; *) die "--mode must be auto, venv or ros2, got '$MODE'" ;; esac
+[[ "$LIVE_PORT" =~ ^[0-9]+$ ]] && [ "$LIVE_PORT" -ge 1 ] && [ "$LIVE_PORT" -le 65535 ] \
+  || die "--live-port must be a port number (1-65535), got '$LIVE_PORT'"
 
 # --- how to run a node: the venv's console scripts, or `ros2 run` on a real install -------------------------------
 have_workspace() { command -v ros2 >/dev/null 2>&1 && ros2 pkg prefix avplug_nodes >/dev/null 2>&1 \
@@ -69,14 +85,19 @@ fi
 if [ "$MODE" = ros2 ]; then
   command -v ros2 >/dev/null 2>&1 || die "--mode ros2: no ros2 on PATH (source /opt/ros/jazzy/setup.bash and ros_ws/install/setup.bash)"
   have_workspace || die "--mode ros2: ROS 2 is sourced but the avplug packages are not: source ros_ws/install/setup.bash (after colcon build)"
-  PY="$(command -v python3)"
-  [ -n "$PARAMS" ] || PARAMS="$(ros2 pkg prefix avplug_nodes)/share/avplug_nodes/config/avplug.yaml"
+  PY="$(command -v python3)" || die "--mode ros2: no python3 on PATH"
+  NODES_PREFIX="$(ros2 pkg prefix avplug_nodes)"
+  [ -n "$PARAMS" ] || PARAMS="$NODES_PREFIX/share/avplug_nodes/config/avplug.yaml"
+  # what `ros2 run avplug_nodes avplug_live` would run (ros2run looks in <prefix>/lib/<package>)
+  LIVE_EXE="$NODES_PREFIX/lib/avplug_nodes/avplug_live"
 else
   [ -x "$VENV_BIN/python" ] || die "--mode venv: $VENV_BIN/python not found (run make demo or bash scripts/bootstrap.sh)"
   PY="$VENV_BIN/python"
   [ -n "$PARAMS" ] || PARAMS="$ROOT/avplug_nodes/avplug_nodes/config/avplug.yaml"
+  LIVE_EXE="$VENV_BIN/avplug_live"
 fi
 [ -f "$PARAMS" ] || die "params file not found: $PARAMS"
+[ "$LIVE" = 0 ] || [ -x "$LIVE_EXE" ] || die "--live: the live view executable avplug_live is not installed ($LIVE_EXE not found)"
 
 exe_argv() {  # exe_argv PKG EXE [ARGS...] -> ARGV (the executable of a package, either mode)
   local pkg="$1" exe="$2"; shift 2
@@ -95,9 +116,13 @@ rm -f "$RESULT"
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 # camera-sized messages through a large shared-memory segment instead of lossy UDP fragments (see the file)
 if [ -z "${FASTRTPS_DEFAULT_PROFILES_FILE:-}" ]; then
-  if [ "$MODE" = ros2 ]; then PROFILE="$(ros2 pkg prefix avplug_msgs_py)/share/avplug_msgs_py/config/fastdds_large_data.xml"
+  if [ "$MODE" = ros2 ]; then
+    PROFILE="$(ros2 pkg prefix avplug_msgs_py 2>/dev/null)/share/avplug_msgs_py/config/fastdds_large_data.xml"
+    # an install from before the profile was installed under share/: the copy inside the Python package
+    [ -f "$PROFILE" ] || PROFILE="$("$PY" -c 'from avplug_msgs_py import FASTDDS_PROFILES_FILE as f; print(f)' 2>/dev/null)"
   else PROFILE="$ROOT/avplug_msgs_py/avplug_msgs_py/config/fastdds_large_data.xml"; fi
-  [ -f "$PROFILE" ] && export FASTRTPS_DEFAULT_PROFILES_FILE="$PROFILE"
+  if [ -n "$PROFILE" ] && [ -f "$PROFILE" ]; then export FASTRTPS_DEFAULT_PROFILES_FILE="$PROFILE"
+  else echo "run_graph.sh: warning: Fast DDS profile fastdds_large_data.xml not found; camera messages go as UDP fragments" >&2; fi
 fi
 export RMW_IMPLEMENTATION="${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}"
 export PYTHONUNBUFFERED=1
@@ -135,7 +160,9 @@ fi
 # --- children -------------------------------------------------------------------------------------------------
 declare -A PIDS=() ARGVS=() RESPAWNS=()
 ORDER=()
-COMMON_P=(-p "scene:=$SCENE" -p "tier:=$TIER" -p "seed:=$SEED" -p "policy:=$POLICY")
+# target: declared by sim_bridge and view_planner (the others ignore an override they do not declare)
+COMMON_P=(-p "scene:=$SCENE" -p "tier:=$TIER" -p "seed:=$SEED" -p "policy:=$POLICY" -p "target:=$TARGET"
+          -p "use_sim_time:=$SIM_TIME")
 
 node_argv() {  # node_argv PKG EXE [extra --ros-args items...] -> ARGV
   local pkg="$1" exe="$2"; shift 2
@@ -198,9 +225,9 @@ stop_all() {  # every child at once (the executive has finished: the recorder ha
 }
 
 final_json() {  # final_json EXIT_CODE FAILURE_OVERRIDE: the CONTRACT line, last on stdout
-  "$PY" - "$RESULT" "$SCENE" "$TIER" "$SEED" "$POLICY" "$BAG_PATH_OUT" "$REPORT_PATH" "$2" <<'EOF'
+  "$PY" - "$RESULT" "$SCENE" "$TIER" "$SEED" "$POLICY" "$BAG_PATH_OUT" "$REPORT_PATH" "$2" "$TARGET" <<'EOF'
 import json, sys
-path, scene, tier, seed, policy, bag, report, failure = sys.argv[1:9]
+path, scene, tier, seed, policy, bag, report, failure, target = sys.argv[1:10]
 try:
     with open(path) as f:
         r = json.load(f)
@@ -210,7 +237,7 @@ found = bool(r.get('grasp_found', r.get('success', False)))
 out = {'success': bool(r.get('success', False)) and not failure, 'grasp_found': found and not failure,
        'steps': int(r.get('steps', 0)), 'distance_m': round(float(r.get('distance_m', 0.0)), 4),
        'plan_ms_median': None if r.get('plan_ms_median') is None else round(float(r['plan_ms_median']), 2),
-       'scene': scene, 'tier': int(tier), 'seed': int(seed), 'policy': policy,
+       'scene': scene, 'tier': int(tier), 'seed': int(seed), 'policy': policy, 'target': target,
        'bag': bag or None, 'report': report or None}
 reason = failure or r.get('failure') or (None if r else 'no result from arm_executive')
 if reason:
@@ -221,7 +248,8 @@ EOF
 
 BAG_PATH_OUT=''
 T0=$SECONDS
-echo "run_graph.sh: scene=$SCENE tier=$TIER seed=$SEED policy=$POLICY mode=$MODE ROS_DOMAIN_ID=${ROS_DOMAIN_ID:-} out=$OUT" >&2
+echo "run_graph.sh: scene=$SCENE tier=$TIER seed=$SEED policy=$POLICY mode=$MODE ROS_DOMAIN_ID=${ROS_DOMAIN_ID:-}" \
+     "RMW_IMPLEMENTATION=$RMW_IMPLEMENTATION FASTRTPS_DEFAULT_PROFILES_FILE=${FASTRTPS_DEFAULT_PROFILES_FILE:-} out=$OUT" >&2
 
 start_node() {  # start_node PKG EXE
   node_argv "$1" "$2"
@@ -233,9 +261,13 @@ start_node avplug_nodes target_detector
 node_argv avplug_nodes suction_grasp_planner -p "workcell:=$SCENE"  # the robot knows its fixed surroundings
 start_child suction_grasp_planner "${ARGV[@]}"
 start_node avplug_nodes view_planner
+if [ "$LIVE" = 1 ]; then  # the live view: started before the executive, so it sees the whole episode
+  node_argv avplug_nodes avplug_live -p "port:=$LIVE_PORT"
+  start_child avplug_live "${ARGV[@]}"
+fi
 if [ "$BAG" = 1 ] && [ -z "$INTERRUPTED" ]; then
   rm -rf "$BAG_DIR"
-  exe_argv avplug_nodes avplug-bag record --out "$BAG_DIR"
+  exe_argv avplug_nodes avplug-bag record --out "$BAG_DIR" --ros-args -p "use_sim_time:=$SIM_TIME"
   start_child bag_record "${ARGV[@]}"
   BAG_PATH_OUT="$BAG_DIR"
 fi
@@ -254,6 +286,7 @@ while [ -z "$INTERRUPTED" ]; do
     if [ "$name" = arm_executive ] && [ -s "$RESULT" ]; then EXIT_CODE=$code; break 2; fi  # the episode is over
     echo "run_graph.sh: $name (pid $pid) exited with code $code; see $OUT/logs/$name.log" >&2
     if [ "$name" = bag_record ]; then BAG_PATH_OUT=''; continue; fi  # no bag, but the episode goes on
+    if [ "$name" = avplug_live ] && [ "$RESPAWN" = 0 ]; then continue; fi  # no live view, the episode goes on
     if [ "$RESPAWN" = 1 ]; then
       RESPAWNS[$name]=$((RESPAWNS[$name] + 1))
       echo "run_graph.sh: respawning $name (respawn ${RESPAWNS[$name]})" >&2

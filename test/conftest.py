@@ -6,6 +6,9 @@
 * ``node_processes``: start console scripts from .venv/bin as processes (``launcher.start('octree_mapper', ...)``);
   they are stopped by PID at teardown and their logs are attached to a failing test's report.
 * ``ros_node``: a fresh rclpy context with one helper node; see ``ros_helpers`` for spinning with timeouts.
+* After every test, each new ``.mcap`` file under the session's temporary directory (bags written by the test, its
+  node processes or its fixtures) must pass the official reader strictly (``bag_audit.audit_mcap``: CRCs, type
+  hashes, every message decoded by ``mcap_ros2``); a bag that does not fails the test that wrote it.
 """
 from __future__ import annotations
 
@@ -18,6 +21,7 @@ import pytest
 TEST_DIR = Path(__file__).resolve().parent
 sys.path.insert(0, str(TEST_DIR))
 
+from bag_audit import audit_mcap  # noqa: E402
 from ros_helpers import NodeProcessLauncher, RosTestContext  # noqa: E402
 
 _domain_cm = None
@@ -76,3 +80,28 @@ def ros_node(request):
                          .replace('-', '_').replace('.', '_'))
     yield ctx
     ctx.close()
+
+
+_AUDITED_BAGS: dict[Path, tuple[int, int]] = {}  # path -> (size, mtime_ns) when audited
+
+
+@pytest.fixture(autouse=True)
+def _every_bag_passes_the_official_reader(tmp_path_factory):
+    yield
+    base = tmp_path_factory.getbasetemp()
+    for path in sorted(base.rglob('*.mcap')):
+        try:
+            st = path.stat()
+        except FileNotFoundError:
+            continue
+        key = (st.st_size, st.st_mtime_ns)
+        if _AUDITED_BAGS.get(path) == key:
+            continue
+        _AUDITED_BAGS[path] = key  # a bad bag fails the test that wrote it, not every later one
+        try:
+            audit_mcap(path)
+        except AssertionError as exc:
+            # the recorder's log beside the bag (run_graph.sh: OUT/bag + OUT/logs) says how it ended
+            log = path.parent.parent / 'logs' / 'bag_record.log'
+            tail = log.read_text(errors='replace')[-3000:] if log.exists() else '(no recorder log beside it)'
+            raise AssertionError(f'{exc}\n--- {log}:\n{tail}') from None

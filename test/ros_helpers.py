@@ -102,7 +102,8 @@ class NodeProcess:
         return self.proc.poll() is None
 
     def log_text(self) -> str:
-        self._log.flush()
+        if not self._log.closed:  # a stopped process's log is closed and complete
+            self._log.flush()
         try:
             return self.log_path.read_text(errors='replace')
         except OSError:

@@ -9,6 +9,15 @@ defines how a payload travels in standard types (``voxel_grid``, ``grasp_msgs``,
 WORLD_FRAME = 'world'  # origin at the worksurface centre, z up against gravity, worksurface at z = 0
 CAMERA_OPTICAL_FRAME = 'wrist_camera_optical_frame'  # +z optical axis (= suction approach), +x right, +y down
 BASE_FRAME = 'base_link'
+# the worksurface: by the contract's definition coincident with WORLD_FRAME (a fixed frame for /tf_static and the
+# live view, so a TF tree has a named static child to draw)
+WORKSURFACE_FRAME = 'worksurface'
+
+# --- time and transforms (no tf2 wheels: /tf is written into bags by the recorder and served by the live view,
+# both built from CAMERA_POSE_TOPIC; /clock comes from sim_bridge or `avplug-bag play` when use_sim_time is set)
+CLOCK_TOPIC = '/clock'  # rosgraph_msgs/Clock
+TF_TOPIC = '/tf'  # tf2_msgs/msg/TFMessage, world -> wrist_camera_optical_frame per camera pose
+TF_STATIC_TOPIC = '/tf_static'  # tf2_msgs/msg/TFMessage, the fixed frames, latched
 
 # --- camera topics (CONTRACT.md; published by sim_bridge or a real driver remapped onto them) ------------------
 COLOR_IMAGE_TOPIC = '/wrist_camera/color/image_raw'  # sensor_msgs/Image rgb8

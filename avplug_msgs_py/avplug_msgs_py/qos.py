@@ -3,11 +3,15 @@
 * ``SENSOR_DATA_QOS`` — what the nodes SUBSCRIBE to camera streams with (images, camera info, clouds, camera pose):
   best effort, keep last 5, volatile, the same as rclpy's ``qos_profile_sensor_data`` (issue 2: sensor-data QoS on the
   subscriber side). A late frame is worth less than the next one.
-* ``CAMERA_PUBLISHER_QOS`` — what sim_bridge (a camera driver) PUBLISHES camera streams with: the sensor-data
-  profile too (best effort, keep last 5). Camera messages are large (a 640x480 cloud is 3.7 MB): with Fast DDS's
-  default 512 KB shared-memory segment they went out as UDP fragments and best-effort readers lost whole frames on a
-  loaded machine; ``avplug_msgs_py.FASTDDS_PROFILES_FILE`` (exported by the launcher and the tests) gives every
-  participant a segment that carries them through shared memory instead.
+* ``CAMERA_PUBLISHER_QOS`` — what sim_bridge (a camera driver) PUBLISHES camera streams with: reliable, keep last 5,
+  volatile. A reliable writer serves both kinds of reader: the nodes' best-effort ones and the reliable default of
+  rviz2, ``ros2 topic echo`` or a user's ``create_subscription(..., 10)``, which a best-effort writer does not match at
+  all (issue 13: a stock reliable reader got 0 % of the frames). Keep-last 5 bounds what a slow reader can hold up:
+  the writer drops a reader's oldest samples instead of blocking. Camera messages are large (a 640x480 cloud is
+  3.7 MB): with Fast DDS's default 512 KB shared-memory segment they went out as UDP fragments and best-effort
+  readers lost whole frames on a loaded machine; ``avplug_msgs_py.FASTDDS_PROFILES_FILE`` (exported by the launcher
+  and the tests) gives the publisher a segment that carries them through shared memory, to stock readers too
+  (``scripts/measure_stock_delivery.py``, figures in README).
 * ``LATCHED_QOS`` — maps, plans, chosen views, status: reliable, transient local, keep last 1, so a subscriber that
   joins late (RViz, a test) still gets the latest value.
 * ``RELIABLE_QOS`` — everything else that must not be dropped: reliable, volatile, keep last 10.
@@ -32,7 +36,15 @@ LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=R
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 RELIABLE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.VOLATILE)
-CAMERA_PUBLISHER_QOS = SENSOR_DATA_QOS
+CAMERA_PUBLISHER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.RELIABLE,
+                                  durability=DurabilityPolicy.VOLATILE)
+# /clock: the profile rclpy's TimeSource subscribes with (best effort, depth 1); a reliable publisher would match too
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
+                       durability=DurabilityPolicy.VOLATILE)
+# tf2's profiles: /tf reliable volatile depth 100, /tf_static latched (the recorder writes these into bags)
+TF_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                    durability=DurabilityPolicy.VOLATILE)
+TF_STATIC_QOS = LATCHED_QOS
 
 # The (subscriber-side) profile of every topic of names.py (looked up by name so a missing constant does not break
 # the import). Camera topics are published with CAMERA_PUBLISHER_QOS (see the module docstring).
@@ -62,6 +74,9 @@ _TOPIC_PROFILES = {
     'SIM_STATUS_TOPIC': LATCHED_QOS,
     'PROBE_CLOUD_TOPIC': SENSOR_DATA_QOS,  # the probe's default (--qos reliable overrides)
     'PROBE_ACK_TOPIC': LATCHED_QOS,
+    'CLOCK_TOPIC': CLOCK_QOS,
+    'TF_TOPIC': TF_QOS,
+    'TF_STATIC_TOPIC': TF_STATIC_QOS,
 }
 TOPIC_QOS: dict[str, QoSProfile] = {getattr(names, k): v for k, v in _TOPIC_PROFILES.items() if hasattr(names, k)}
 

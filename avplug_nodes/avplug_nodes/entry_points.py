@@ -31,6 +31,10 @@ def arm_executive() -> None:
     shutdown.run_main('avplug_nodes.arm_executive_node')
 
 
+def avplug_live() -> None:
+    shutdown.run_main('avplug_nodes.avplug_live_node')
+
+
 def avplug_bag() -> int:
     # the recorder always finishes opening its bag, so that a stop at any moment leaves a readable one
     return shutdown.run_main('avplug_nodes.tools.bag', defer=True)

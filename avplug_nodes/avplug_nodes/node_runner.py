@@ -153,6 +153,16 @@ def declare_params(node, cls: type, prefix: str = '', defaults: Optional[dict] =
 SpinSpec = Union[str, Callable[[Any, Any], Optional[int]]]
 
 
+def steady_timer(node, period_s: float, callback: Callable[[], None], callback_group=None):
+    """A timer on the steady (wall) clock, whatever ``use_sim_time`` says: housekeeping (discovery, expiry of
+    waits) must run while simulated time stands still or has not started (no /clock yet), where a timer on the
+    node's ROS clock would never fire."""
+    from rclpy.clock import Clock, ClockType
+
+    return node.create_timer(period_s, callback, callback_group=callback_group,
+                             clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+
 def run_node(make_node: Callable[[], Any], args=None, *, name: str, spin: SpinSpec = 'single',
              num_threads: int = 3, on_exit: Optional[Callable[[Any], None]] = None) -> int:
     """Init, build, spin and shut down one node; the process exit code (module docstring)."""
@@ -181,17 +191,19 @@ def run_node(make_node: Callable[[], Any], args=None, *, name: str, spin: SpinSp
         print(f'{name}: {exc}', file=sys.stderr, flush=True)
         code = 2
     except Exception as exc:  # noqa: BLE001
-        if shutdown.requested() or not rclpy.ok():
+        if shutdown.requested():
             code = 0  # a ROS call raced the shutdown: expected, not an error
-        elif _is_bad_ros_arguments(exc):
+        elif _is_bad_ros_arguments(exc):  # before rclpy.ok(): an init that failed on its arguments is not ok either
             print(f'{name}: bad --ros-args: {str(exc).splitlines()[0]}', file=sys.stderr, flush=True)
             code = 2
+        elif not rclpy.ok():
+            code = 0  # the context went away under a ROS call: the stop, not an error
         else:
             traceback.print_exc()
             code = 1
     finally:
         with shutdown.deferred():
-            _clean_up(node, executor, on_exit)
+            _clean_up(node, executor, on_exit, code)
     return shutdown.exit_code_for(code)
 
 
@@ -200,15 +212,39 @@ def _is_bad_ros_arguments(exc: Exception) -> bool:
     return type(exc).__name__ in ('RCLError', '_rclpy.RCLError') and ('argument' in text or 'ros-args' in text)
 
 
-def _clean_up(node, executor, on_exit) -> None:
+# the middleware teardown (executor threads, node and context destruction) is bounded: what the node recorded is
+# safe once ``on_exit`` has returned, and a stop that hangs in rcl / DDS after that (seen once in ~20 graph stops of
+# view_planner's multi-threaded executor, cause not found) must not turn a clean SIGINT into a SIGKILL
+TEARDOWN_LIMIT_S = 8.0
+
+
+def _clean_up(node, executor, on_exit, code: Optional[int] = 0) -> None:
+    import os
+    import threading
+
     import rclpy
 
-    for step in (lambda: on_exit(node) if on_exit is not None and node is not None else None,
-                 lambda: executor.shutdown(timeout_sec=2.0) if executor is not None else None,
-                 lambda: node.destroy_node() if node is not None else None,
-                 rclpy.try_shutdown):
+    current = ['on_exit']
+    done = threading.Event()
+
+    def watchdog() -> None:
+        if not done.wait(TEARDOWN_LIMIT_S):
+            print(f'clean-up: {current[0]} did not return within {TEARDOWN_LIMIT_S:g} s; exiting without it',
+                  file=sys.stderr, flush=True)
+            sys.stdout.flush()
+            os._exit(shutdown.exit_code_for(code))
+
+    steps = (('on_exit', lambda: on_exit(node) if on_exit is not None and node is not None else None),
+             ('executor shutdown', lambda: executor.shutdown(timeout_sec=2.0) if executor is not None else None),
+             ('destroy_node', lambda: node.destroy_node() if node is not None else None),
+             ('rclpy shutdown', rclpy.try_shutdown))
+    for label, step in steps:
+        current[0] = label
+        if label == 'executor shutdown':  # on_exit (closing a bag, writing a result) may take what it needs
+            threading.Thread(target=watchdog, name='teardown-watchdog', daemon=True).start()
         try:
             step()
         except Exception as exc:  # noqa: BLE001 — clean-up goes on; only report what is not shutdown noise
             if not (shutdown.requested() or not rclpy.ok()):
                 print(f'clean-up: {type(exc).__name__}: {exc}', file=sys.stderr, flush=True)
+    done.set()

@@ -56,7 +56,7 @@ from avplug_msgs_py.qos import LATCHED_QOS, SENSOR_DATA_QOS
 from avplug_msgs_py.stamps import stamp_to_ns
 from avplug_nodes.core.occupancy_map import MapParams, make_map
 from avplug_nodes.core.params import ParamError, check_fields, param
-from avplug_nodes.node_runner import declare_params, run_node
+from avplug_nodes.node_runner import declare_params, run_node, steady_timer
 
 MAP_FIELDS = {f.name for f in dataclasses.fields(MapParams)}
 
@@ -112,7 +112,7 @@ class OctreeMapper(Node):
         self.voxels_pub = self.create_publisher(voxel_grid.MESSAGE_TYPE, names.VOXEL_MAP_TOPIC, LATCHED_QOS)
         self.create_subscription(PointCloud2, names.POINTS_TOPIC, self._on_cloud, SENSOR_DATA_QOS)
         self.create_subscription(PoseStamped, names.CAMERA_POSE_TOPIC, self._on_pose, SENSOR_DATA_QOS)
-        self.create_timer(0.05, self._expire_pending)
+        steady_timer(self, 0.05, self._expire_pending)  # its waits are wall time (time.monotonic)
         shape = 'x'.join(str(s) for s in self.map.shape)
         self.get_logger().info(f'octree_mapper ready: backend {self.backend}, {shape} voxels at '
                                f'{self.map_params.resolution_m * 100:.1f} cm, {self.map.memory_bytes / 1e6:.2f} MB')

@@ -10,7 +10,9 @@ Parameters (``PlannerNodeParams``, ``AvplugParams``, ``BaselineParams``, each de
 limits) or explicit ``sphere_radius_m`` / ``theta_min_deg`` / ``theta_max_deg`` / ``phi_min_deg`` /
 ``phi_max_deg`` (NaN = the scene's), ``alpha`` and the other AvplugParams fields (NBV uses ``alpha`` and the FOV
 cone too), the baselines' fields, ``grid_step_deg``,
-``target_mesh_path`` ('' = the packaged models/a19_bulb.stl), ``seed`` (the planner's rng is re-seeded with it on
+``target`` (the known target: a packaged model, ``avplug_nodes.target_models``: a19_bulb | mug | cracker_box |
+mustard_bottle; the simulator's ``target`` names the same ones), ``target_mesh_path`` (any other STL / OBJ model
+instead; '' = the packaged ``target``), ``seed`` (the planner's rng is re-seeded with it on
 every reset, so an episode replays identically), ``wait_timeout_s`` (how long a plan request waits for the map and
 target points of its stamp).
 
@@ -54,7 +56,7 @@ from avplug_msgs_py.pose import matrix_to_pose_stamped
 from avplug_msgs_py.qos import LATCHED_QOS, qos_for_topic
 from avplug_msgs_py.stamps import ns_to_stamp, stamp_to_ns
 from avplug_msgs_py.status import json_to_string_msg
-from avplug_nodes import shutdown
+from avplug_nodes import shutdown, target_models
 from avplug_nodes.core.baselines import BaselineParams
 from avplug_nodes.core.occupancy_map import MapParams, OccupancyMap
 from avplug_nodes.core.params import ParamError, check_fields, param
@@ -64,7 +66,7 @@ from avplug_nodes.core.view_planner import AvplugParams
 from avplug_nodes.camera_inputs import MapInput
 from avplug_nodes.node_runner import ParameterError, declare_params, run_node
 
-DEFAULT_MESH = Path(__file__).resolve().parent / 'models' / 'a19_bulb.stl'
+DEFAULT_MESH = target_models.model_path(target_models.DEFAULT_TARGET)
 _NAN = float('nan')
 
 
@@ -84,7 +86,10 @@ class PlannerNodeParams:
     phi_min_deg: Optional[float] = param(None, "smallest azimuth (deg); not set: the scene's", none_value=_NAN)
     phi_max_deg: Optional[float] = param(None, "largest azimuth (deg); not set: the scene's", none_value=_NAN)
     grid_step_deg: float = param(5.0, "GridSearch's lattice spacing (deg, seed: 5)", low=0.0, low_open=True)
-    target_mesh_path: str = param('', "the known target's mesh (STL / OBJ); '' = the packaged A19 bulb")
+    target: str = param(target_models.DEFAULT_TARGET, "the known target: a packaged model (avplug_nodes/models), "
+                        'the one the simulator places', choices=target_models.PACKAGED_TARGETS)
+    target_mesh_path: str = param('', "the known target's mesh (STL / OBJ, metres, resting at z = 0) instead of a "
+                                      "packaged target; '' = the packaged target's")
     seed: int = param(0, "the planner's rng seed, re-seeded at every reset (an episode replays identically)", low=0)
     wait_timeout_s: float = param(10.0, 'how long a plan request waits for the map and target points of its stamp '
                                         '(s)', low=0.0, low_open=True)
@@ -125,7 +130,11 @@ class ViewPlannerNode(Node):
             raise ParameterError(f'parameter {exc}') from None
         self.seed = node.seed
         self.wait_timeout_s = node.wait_timeout_s
-        mesh = self._load_mesh(node.target_mesh_path) if self.policy == 'avplug' else None
+        if node.target_mesh_path and node.target != target_models.DEFAULT_TARGET:
+            raise ParameterError(f'parameter target_mesh_path: give either target ({node.target!r}, a packaged '
+                                 f'model) or target_mesh_path, not both')
+        self.target = node.target_mesh_path or node.target
+        mesh = self._load_mesh(node.target_mesh_path, node.target) if self.policy == 'avplug' else None
         self.planner = make_view_planner(self.policy, self.sphere, mesh, avplug, node.grid_step_deg, baselines)
 
         self._cond = threading.Condition()
@@ -152,7 +161,8 @@ class ViewPlannerNode(Node):
         self.time_pub = self.create_publisher(Float64, names.PLAN_TIME_TOPIC, qos_for_topic(names.PLAN_TIME_TOPIC))
         self.status_pub = self.create_publisher(String, names.PLANNER_STATUS_TOPIC, LATCHED_QOS)
         self.get_logger().info(
-            f'view_planner ready: policy={self.policy} sphere={self.sphere.name} r={self.sphere.radius_m:.3f} m '
+            f'view_planner ready: policy={self.policy} target={self.target} sphere={self.sphere.name} '
+            f'r={self.sphere.radius_m:.3f} m '
             f'theta=[{self.sphere.theta_min_deg:g}, {self.sphere.theta_max_deg:g}] deg '
             f'phi=[{self.sphere.phi_min_deg:g}, {self.sphere.phi_max_deg:g}] deg, warm-up {warm_ms:.0f} ms')
 
@@ -187,13 +197,13 @@ class ViewPlannerNode(Node):
         return 1e3 * (time.perf_counter() - t0)
 
     # ------------------------------------------------------------------------------------------------ setup
-    def _load_mesh(self, path_text: str):
-        import trimesh
-
-        path = Path(path_text) if path_text else DEFAULT_MESH
-        if not path.is_file():
-            raise ParameterError(f'parameter target_mesh_path: target mesh {str(path)!r} not found')
-        return trimesh.load(str(path), force='mesh')
+    def _load_mesh(self, path_text: str, target: str = target_models.DEFAULT_TARGET):
+        """The known target's model: the mesh file ``path_text``, or the packaged model of ``target``."""
+        path = Path(path_text) if path_text else target_models.model_path(target)
+        try:
+            return target_models.load_mesh(path)
+        except FileNotFoundError as exc:
+            raise ParameterError(f"parameter {'target_mesh_path' if path_text else 'target'}: {exc}") from None
 
     # ----------------------------------------------------------------------------------------------- inputs
     def _on_points(self, msg: PointCloud2) -> None:

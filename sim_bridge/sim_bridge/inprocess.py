@@ -15,10 +15,12 @@ Map resolution follows the seed (§4), applied by the episode loop (``episode.ch
 observation): 1 cm when the target is fully occluded from the initial view, 3 cm otherwise;
 ``set_map_resolution`` rebuilds the map with the frames since the last reset, as octree_mapper does.
 
-A rollout record (one entry of ``results.json``, CONTRACT.md) holds ``scene, tier, policy, seed, oracle, sensing, arm,
-grasp_found`` (a grasp cleared the threshold: the seed's success), ``success`` (found and executed: the target lifted
-0.3 m with no neighbour moved > 1 cm or tilted > 10 deg beyond a no-tool control; None without execution), ``steps,
-distance_m, plan_ms, failure`` and: ``index`` (rollout number in its configuration), ``scene_file``,
+A rollout record (one entry of ``results.json``, CONTRACT.md) holds ``scene, tier, target, policy, seed, oracle,
+sensing, arm, grasp_found`` (a grasp cleared the threshold: the seed's success), ``success`` (found and executed: the
+target lifted 0.3 m with no neighbour moved > 1 cm or tilted > 10 deg beyond a no-tool control; None without
+execution), ``steps, distance_m, plan_ms, failure`` (``target``: the known target's kind, ``objects.TARGET_KINDS``, or
+for a scene file its target entry's kind: builtin name or mesh file stem) and: ``index`` (rollout number in its
+configuration), ``scene_file``,
 ``extraction_reason``, ``objects_disturbed`` (count), ``drifting`` (objects that moved on their own in the control),
 ``scene_settled``, ``recoveries``, ``resolution_m``, ``initially_visible``, ``initial_view`` and ``final_view``
 ({theta_deg, phi_deg, position, look_at}), ``grasp_quality``, ``plan_ms_median``, ``setup_s`` (building the scene and sampling its start view, shared by the
@@ -44,6 +46,7 @@ from avplug_nodes.core.policies import POLICIES, make_view_planner
 from avplug_nodes.core.view_planner import AvplugParams
 from avplug_nodes.core.sphere import View
 from avplug_nodes.core.types import GraspPlanResult, RGBDFrame, SuctionGrasp, ViewPlan
+from sim_bridge.objects import TARGET_OBJECT
 from sim_bridge.seeding import STREAM_INITIAL_VIEW, STREAM_PLANNER, derived_rng
 
 DETECTORS = ('ground_truth', 'hsv')
@@ -61,7 +64,9 @@ class RolloutConfig:
     """One rollout: a seeded scene, a policy, and the episode parameters.
 
     scene: 'tabletop' | 'counter' (| 'physical_counter'); tier: 1..3; policy: a ``policies.POLICIES`` name; seed: scene
-    seed (the scene, initial view and planner randomness all derive from it); scene_file: optional user scene file;
+    seed (the scene, initial view and planner randomness all derive from it); target: the tier's known target
+    (``objects.TARGET_KINDS``; the planner gets its mesh); scene_file: optional user scene file (it names its own
+    target, whose mesh the planner gets; ``target`` is then only the record's label);
     max_steps: H; detector: 'ground_truth' (the seed's simulation) or 'hsv'; execute_grasp: execute and extract the
     found grasp; resolution_m: force a map resolution (None: the seed's 1 cm / 3 cm rule); planner_params /
     episode_params / grasp_params / map_params / detector_params: keyword overrides of AvplugParams /
@@ -96,6 +101,7 @@ class RolloutConfig:
     index: int = 0
     initial_view: Optional[dict] = None
     inject_failure: Optional[str] = None
+    target: str = TARGET_OBJECT  # last: the positional order of the fields before it is unchanged
 
     @staticmethod
     def from_dict(d: dict) -> 'RolloutConfig':
@@ -138,7 +144,10 @@ class InProcessEpisodeIO:
             self._hsv = HsvTargetDetector(HsvParams(**(detector_params or {})))
         self.occ_map = make_map(map_params)
         self._scans: list[tuple[np.ndarray, np.ndarray]] = []  # (world points, camera origin) since the last reset
-        mesh = world.target_mesh if policy == 'avplug' else None
+        # the planner's known model: the scene's target mesh (a tier's built-in target, or a scene file's target entry,
+        # a user mesh too), in its object frame
+        self.target_model = world.target_mesh
+        mesh = self.target_model if policy == 'avplug' else None
         self.view_planner = make_view_planner(policy, world.sphere, mesh, AvplugParams(**(planner_params or {})))
         self._keeps_map = self.view_planner.uses_map or getattr(grasp_oracle, 'uses_map', False)
         self._planner_reset = False
@@ -232,7 +241,8 @@ def _view_record(sphere, view: Optional[View]) -> Optional[dict]:
 
 def _base_record(cfg: RolloutConfig | dict) -> dict:
     c = cfg if isinstance(cfg, dict) else dataclasses.asdict(cfg)
-    return {'scene': c['scene'], 'tier': int(c['tier']), 'policy': c['policy'], 'seed': int(c['seed']),
+    return {'scene': c['scene'], 'tier': int(c['tier']), 'target': c.get('target') or TARGET_OBJECT,
+            'policy': c['policy'], 'seed': int(c['seed']),
             'oracle': c.get('oracle', DEFAULT_ORACLE), 'sensing': c.get('sensing', 'ideal'),
             'arm': c.get('arm', 'floating'), 'detector': c.get('detector', 'ground_truth'),
             'index': int(c.get('index', 0)), 'scene_file': c.get('scene_file')}
@@ -244,8 +254,8 @@ def failure_record(cfg: RolloutConfig | dict, reason: str) -> dict:
             'plan_ms': [], 'failure': reason, 'extraction_reason': None, 'objects_disturbed': None, 'recoveries': 0}
 
 
-SHARED_FIELDS = ('scene', 'tier', 'seed', 'scene_file', 'oracle', 'sensing', 'arm', 'grasp_params', 'initial_view',
-                 'index')  # what the rollouts of one group (``run_rollouts``) must agree on
+SHARED_FIELDS = ('scene', 'tier', 'target', 'seed', 'scene_file', 'oracle', 'sensing', 'arm', 'grasp_params',
+                 'initial_view', 'index')  # what the rollouts of one group (``run_rollouts``) must agree on
 
 
 def _as_config(cfg: RolloutConfig | dict) -> RolloutConfig:
@@ -254,6 +264,10 @@ def _as_config(cfg: RolloutConfig | dict) -> RolloutConfig:
         raise ValueError(f'policy must be one of {POLICIES}, got {cfg.policy!r}')
     if cfg.oracle not in ORACLES:
         raise ValueError(f'oracle must be one of {ORACLES}, got {cfg.oracle!r}')
+    if cfg.scene_file is None:
+        from sim_bridge.scene import check_target
+
+        check_target(cfg.target)
     if cfg.inject_failure not in (None,) + INJECT_FAILURES:
         raise ValueError(f'inject_failure must be one of {INJECT_FAILURES}, got {cfg.inject_failure!r}')
     return cfg
@@ -305,7 +319,8 @@ def run_rollouts(cfgs: list[RolloutConfig | dict], catch: bool = False) -> list[
     out: list[Optional[dict]] = [None] * len(configs)
     try:
         world = SimWorld(SceneConfig(base.scene, base.tier, base.seed, scene_file=base.scene_file,
-                                     sensing=base.sensing, arm_mode=base.arm))
+                                     sensing=base.sensing, arm_mode=base.arm,
+                                     target=base.target if base.scene_file is None else TARGET_OBJECT))
     except Exception as exc:  # noqa: BLE001
         if not catch:
             raise
@@ -374,7 +389,7 @@ def _run_episode(world, oracle, initial_view: View, cfg: RolloutConfig) -> dict:
     result = run_episode(io, world.sphere, episode)
     outcome = result.grasp_outcome
     return {
-        **_base_record(cfg),
+        **_base_record(cfg), 'target': world.scene.target.kind,
         'grasp_found': bool(result.grasp_found), 'success': result.success,
         'steps': int(result.steps), 'distance_m': float(result.distance_m),
         'plan_ms': [float(v) for v in result.plan_ms], 'failure': result.failure,

@@ -9,11 +9,18 @@ stamp) is captured after every completed motion; the last frame is re-published 
 ``/sim/reset_scene`` — see ``avplug_msgs_py.sim_msgs``.
 
 Parameters (``SimBridgeParams``, each with its description and range: ``ros2 param describe``): ``scene``
-('tabletop'), ``tier`` (1), ``seed`` (0), ``scene_file`` ('' = none), ``sensing`` ('ideal' | 'realistic'),
+('tabletop'), ``tier`` (1), ``seed`` (0), ``target`` ('a19_bulb' | 'mug' | 'cracker_box' | 'mustard_bottle': the
+tier's known target; a scene file names its own), ``scene_file`` ('' = none), ``sensing`` ('ideal' | 'realistic'),
 ``arm_mode`` ('floating' | 'fetch'),
 ``idle_rate_hz`` (1.0; 0 = off), ``depth_noise_std_m`` (0.0), ``initial_view`` ('sample': rejection sampling until
 ``start_view_oracle`` — the planarity planner by default, or 'dexnet3' — calls the view non-graspable; or
 'theta_deg,phi_deg,cx_m,cy_m').
+
+Simulated time: with rclpy's ``use_sim_time`` set (``-p use_sim_time:=true``, as on every node of the graph), the
+node publishes ``/clock`` (``rosgraph_msgs/Clock``) from a ``SimClock`` (``sim_bridge.sim_clock``: real time while
+idle at ``real_time_factor``, ticked at ``clock_rate_hz`` on the steady clock; each move and grasp advances it by its
+simulated duration at ``tool_speed_m_s``) and stamps every frame with it. Without it, frames carry the node's ROS
+(wall) time as before.
 """
 from __future__ import annotations
 
@@ -25,6 +32,7 @@ import numpy as np
 from geometry_msgs.msg import Point, PoseStamped
 from nav_msgs.srv import GetPlan
 from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 from std_msgs.msg import ColorRGBA, String
 from std_srvs.srv import Trigger
@@ -36,17 +44,19 @@ from avplug_msgs_py.errors import MessageDecodeError
 from avplug_msgs_py.image import array_to_image
 from avplug_msgs_py.point_cloud2 import xyz_to_cloud
 from avplug_msgs_py.pose import matrix_to_pose_stamped
-from avplug_msgs_py.qos import CAMERA_PUBLISHER_QOS, LATCHED_QOS
+from avplug_msgs_py.qos import CAMERA_PUBLISHER_QOS, CLOCK_QOS, LATCHED_QOS
 from avplug_msgs_py.stamps import ns_to_stamp
 from avplug_msgs_py.status import json_to_string_msg
 from avplug_nodes.core.params import check_fields, param
 from avplug_nodes.core.sphere import View
 from avplug_nodes.core.types import SuctionGrasp
-from avplug_nodes.node_runner import ParameterError, declare_params, run_node
+from avplug_nodes.node_runner import ParameterError, declare_params, run_node, steady_timer
 from sim_bridge.grasp_oracle import ORACLES, SimGraspOracle
+from sim_bridge.objects import TARGET_KINDS, TARGET_OBJECT
 from sim_bridge.scene import ARM_MODES, SCENES
 from sim_bridge.seeding import STREAM_INITIAL_VIEW, derived_rng
-from sim_bridge.world import SceneConfig, SimWorld
+from sim_bridge.sim_clock import SimClock
+from sim_bridge.world import FIRST_STAMP_NS, SceneConfig, SimWorld
 
 
 @dataclass(frozen=True)
@@ -57,6 +67,8 @@ class SimBridgeParams:
     tier: int = param(1, 'clutter tier (seed §4), ignored with a scene file', low=1, high=3)
     seed: int = param(0, 'scene seed: placement, initial view and noise derive from it', low=0)
     scene_file: str = param('', "a YAML scene file (README 'Scene files'); '' = the built-in tier")
+    target: str = param(TARGET_OBJECT, "the tier's known target (the view_planner's target names the same model); "
+                                       'ignored with a scene file, which names its own', choices=TARGET_KINDS)
     arm_mode: str = param('floating', "'floating' (the seed's floating tool) or 'fetch' (IK, refuses unreachable "
                                       'views)', choices=ARM_MODES)
     idle_rate_hz: float = param(1.0, 'idle republication of the current frame, same stamp; 0 = off (Hz)', low=0.0)
@@ -69,6 +81,12 @@ class SimBridgeParams:
     start_view_oracle: str = param('planarity', "who says 'non-graspable' when sampling the initial view: the graph's "
                                                 "own planarity planner, or the seed's 'dexnet3' oracle",
                                    choices=ORACLES)
+    clock_rate_hz: float = param(50.0, '/clock publication rate under use_sim_time (Hz, steady clock)', low=1.0,
+                                 high=1000.0)
+    real_time_factor: float = param(1.0, 'simulated seconds per wall second while the world stands still '
+                                         '(use_sim_time)', low=0.0, high=100.0)
+    tool_speed_m_s: float = param(0.25, 'simulated tool speed: a move or grasp lasts its path length over it '
+                                        '(use_sim_time; m/s)', low=0.001, high=10.0)
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -133,6 +151,14 @@ class SimBridge(Node):
         self.world: Optional[SimWorld] = None
         self._last_msgs: Optional[list] = None
         self._last_stamp_ns = 0
+        self.sim_clock: Optional[SimClock] = None
+        if self.get_parameter('use_sim_time').value:
+            p = self.params
+            self.sim_clock = SimClock(FIRST_STAMP_NS, p.tool_speed_m_s, p.real_time_factor)
+            self.pub_clock = self.create_publisher(Clock, names.CLOCK_TOPIC, CLOCK_QOS)
+            self._publish_clock()
+            # the steady clock drives the tick: a timer on the node's own (simulated) clock would wait for itself
+            steady_timer(self, 1.0 / p.clock_rate_hz, self._tick_clock)
         self._rebuild()
 
         self.create_service(GetPlan, names.SIM_MOVE_CAMERA_SERVICE, self._on_move)
@@ -142,19 +168,21 @@ class SimBridge(Node):
         # serves (names.SERVICE_NODE_TOPICS)
         self.pub_status = self.create_publisher(String, names.SIM_STATUS_TOPIC, LATCHED_QOS)
         if self.idle_rate_hz > 0:
-            self.create_timer(1.0 / self.idle_rate_hz, self._republish)
+            steady_timer(self, 1.0 / self.idle_rate_hz, self._republish)  # a wall rate, whatever the clock
         self.get_logger().info(f'sim_bridge ready: {self._describe()}')
 
     # --- scene ---------------------------------------------------------------------------------------------------
     def _config(self) -> SceneConfig:
         p = self.params
         return SceneConfig(scene=p.scene, tier=p.tier, seed=p.seed, scene_file=p.scene_file or None,
-                           arm_mode=p.arm_mode, depth_noise_std_m=p.depth_noise_std_m, sensing=p.sensing)
+                           arm_mode=p.arm_mode, depth_noise_std_m=p.depth_noise_std_m, sensing=p.sensing,
+                           target=p.target)
 
     def _describe(self) -> str:
         c = self.world.config
         theta, phi = self.world.current_view.angles_deg()
-        return (f'scene={self.world.scene.scene_kind} tier={c.tier} seed={c.seed} arm_mode={c.arm_mode} '
+        return (f'scene={self.world.scene.scene_kind} tier={c.tier} seed={c.seed} '
+                f'target={self.world.scene.target.kind} arm_mode={c.arm_mode} '
                 f'view theta={theta:.1f} phi={phi:.1f} stamp={self._last_stamp_ns}')
 
     def _rebuild(self) -> View:
@@ -176,9 +204,23 @@ class SimBridge(Node):
         self._capture_and_publish()
         return view
 
+    # --- time ----------------------------------------------------------------------------------------------------
+    def _publish_clock(self) -> None:
+        self.pub_clock.publish(Clock(clock=ns_to_stamp(self.sim_clock.now_ns)))
+
+    def _tick_clock(self) -> None:
+        self.sim_clock.tick_wall(1.0 / self.params.clock_rate_hz)
+        self._publish_clock()
+
+    def _simulate_duration(self, waypoints_m) -> None:
+        """A step's simulated duration (use_sim_time): the clock jumps by it and says so at once."""
+        if self.sim_clock is not None:
+            self.sim_clock.advance_s(self.sim_clock.path_duration_s(waypoints_m))
+            self._publish_clock()
+
     # --- frames --------------------------------------------------------------------------------------------------
     def _next_stamp_ns(self, advance: bool = True) -> int:
-        now = int(self.get_clock().now().nanoseconds)
+        now = self.sim_clock.now_ns if self.sim_clock is not None else int(self.get_clock().now().nanoseconds)
         stamp = max(now, self._last_stamp_ns + 1)
         if advance:
             self._last_stamp_ns = stamp
@@ -236,6 +278,7 @@ class SimBridge(Node):
             self.get_logger().warning(f'{names.SIM_MOVE_CAMERA_SERVICE}: refused, {res.reason}')
             self._status('refused', reason=res.reason)
             return sim_msgs.encode_move_response(False, reason=res.reason)
+        self._simulate_duration([T_start[:3, 3], view.pose()[:3, 3]])
         stamp_ns = self._capture_and_publish()
         self._status('moved', reason='', view={'position': list(view.position), 'look_at': list(view.look_at)})
         return sim_msgs.encode_move_response(True, stamp_ns, T_start, view.pose())
@@ -249,6 +292,7 @@ class SimBridge(Node):
             self._status('refused', reason=reason)
             return sim_msgs.encode_trajectory_response([], reason=reason)
         result = self.world.execute_grasp(SuctionGrasp(contact, approach, quality=float('nan')))
+        self._simulate_duration([np.asarray(T, float)[:3, 3] for T in result.trajectory])
         out = result.to_dict()
         out['stamp_ns'] = self._last_stamp_ns
         self.pub_grasp.publish(sim_msgs.grasp_result_to_msg(out))
@@ -267,7 +311,8 @@ class SimBridge(Node):
             self.get_logger().warning(f'{names.SIM_RESET_SCENE_SERVICE}: {resp.message}')
             return resp
         c = self.world.config
-        info = {'scene': self.world.scene.scene_kind, 'tier': c.tier, 'seed': c.seed, 'stamp_ns': self._last_stamp_ns,
+        info = {'scene': self.world.scene.scene_kind, 'tier': c.tier, 'seed': c.seed,
+                'target': self.world.scene.target.kind, 'stamp_ns': self._last_stamp_ns,
                 'initial_view': {'position': list(view.position), 'look_at': list(view.look_at)}}
         self._status('reset', reason='', **info)
         self.get_logger().info(f'scene reset: {self._describe()}')

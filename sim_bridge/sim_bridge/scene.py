@@ -10,7 +10,10 @@ World frame: origin at the worksurface centre, z up, worksurface at z = 0, the 0
   part of V (theta >= 55 deg) keeps the camera below its underside.
 
 Composition (seed §4): tier 1 = 2 flashlights, 2 spray bottles, 5 spiral bulbs; tier 2 = the flashlights replaced by
-2 fire extinguishers; tier 3 = 2 extinguishers, 2 flashlights, 2 spray bottles, 3 spiral bulbs; plus the target.
+2 fire extinguishers; tier 3 = 2 extinguishers, 2 flashlights, 2 spray bottles, 3 spiral bulbs; plus the target:
+the seed's A19 bulb by default, or another known target (``SceneConfig.target``, one of ``objects.TARGET_KINDS``: a
+mug, a YCB cracker box, a YCB mustard bottle); the bulb is placed last, the larger targets first
+(``TARGETS_PLACED_FIRST``).
 
 Placement (seed §4: "uniformly sampling the locations ... and positioning them in a stable pose"), all draws from
 ``numpy.random.default_rng(seed)``: each object first draws its resting pose from its stable-pose distribution
@@ -18,8 +21,10 @@ Placement (seed §4: "uniformly sampling the locations ... and positioning them 
 mesh and cached), then its reference point (the centre of mass's projection) uniform in the worksurface and its yaw
 uniform, redrawn while its posed footprint polygon (plus a 3 mm gap) overlaps an already placed one or leaves the
 support region (the table, or the counter in front of the back wall), so nothing interpenetrates. So the target A19
-bulb and the CFLs lie on their sides (the drop model gives them 99 % and 95 %). Extinguishers, spray bottles and
-flashlights are placed standing (``UPRIGHT_KINDS``): people put them down that way, whereas the drop model would lay
+bulb and the CFLs lie on their sides (the drop model gives them 99 % and 95 %); the other targets too rest as the
+drop model (the planner's footprint prior) says: the mug mostly on its side, 11 % upright; the cracker box 71 % on
+a large face, 11 % standing on an end; the mustard bottle mostly on its broad side, 3 % standing. Extinguishers,
+spray bottles and flashlights are placed standing (``UPRIGHT_KINDS``): people put them down that way, whereas the drop model would lay
 them down (it gives them only 0.5 %, 3 % and 2 % upright); and the seed's tier 2 "replaces the flashlights from tier 1
 with 1.6x higher and 1.7x wider fire extinguishers", which only reads as the heights of standing objects. pybullet (DIRECT mode, fixed 1/240 s step,
 deterministic overlapping pairs, fixed solver iterations) then settles the scene until every object is at rest.
@@ -82,7 +87,8 @@ class SceneConfig:
     seed: placement (and noise) seed; scene_file: path of a YAML scene file (see ``scene_file``); arm_mode:
     'floating' (any pose on V) or 'fetch' (FetchArm IK); depth_noise_std_m: depth noise at 1 m (0 = off); sensing:
     'ideal' (exact depth and colour) or 'realistic' (a structured-light sensor, ``sim_bridge.sensing``; its lighting
-    derives from seed through its own stream, so placement does not change; needs depth_noise_std_m = 0)."""
+    derives from seed through its own stream, so placement does not change; needs depth_noise_std_m = 0); target:
+    the tier's known target, one of ``objects.TARGET_KINDS`` (ignored with a scene file, which names its own)."""
 
     scene: str = 'tabletop'
     tier: int = 1
@@ -91,10 +97,12 @@ class SceneConfig:
     arm_mode: str = 'floating'
     depth_noise_std_m: float = 0.0
     sensing: str = 'ideal'
+    target: str = objlib.TARGET_OBJECT
 
     def __post_init__(self) -> None:
         if self.scene not in SCENES:
             raise ValueError(f'scene must be one of {SCENES}, got {self.scene!r}')
+        check_target(self.target)
         if int(self.tier) not in TIER_COMPOSITION or int(self.tier) != self.tier:
             raise ValueError(f'tier must be 1, 2 or 3, got {self.tier!r}')
         if self.arm_mode not in ARM_MODES:
@@ -174,16 +182,32 @@ def builtin_request(kind: str, is_target: bool = False, pose=None, name: Optiona
     return ObjectRequest(kind, objlib.object_mesh(kind), spec.color_rgb, spec.mass_kg, is_target, pose, name)
 
 
-def tier_requests(tier: int) -> list[ObjectRequest]:
-    """The target plus the tier's 10 distractors (largest first, which makes rejection placement converge fast)."""
+# Known targets placed before the distractors (largest first): their expected footprint (over the drop model's poses)
+# is the largest of a scene -- mug 81 cm^2, mustard bottle 136 cm^2, cracker box 269 cm^2, against at most 67 cm^2
+# (spray bottle) for a distractor. Placed last, the cracker box found no free spot in 400 draws in 31-43 % of the
+# seeded tier scenes. The seed's bulb (48 cm^2) stays last, as it always was (its scenes do not change).
+TARGETS_PLACED_FIRST = frozenset({'mug', 'cracker_box', 'mustard_bottle'})
+
+
+def check_target(target: str) -> str:
+    """``target`` if it is a known target kind (``objects.TARGET_KINDS``); ValueError naming the allowed ones."""
+    if target not in objlib.TARGET_KINDS:
+        raise ValueError(f"target must be one of {', '.join(objlib.TARGET_KINDS)}, got {target!r}")
+    return target
+
+
+def tier_requests(tier: int, target: str = objlib.TARGET_OBJECT) -> list[ObjectRequest]:
+    """The target (``target``, one of ``objects.TARGET_KINDS``) plus the tier's distractors (largest first, which
+    makes rejection placement converge fast)."""
     order = ('fire_extinguisher', 'spray_bottle', 'flashlight', 'spiral_bulb')
-    reqs = [builtin_request(objlib.TARGET_OBJECT, is_target=True, name='target')]
+    reqs = [builtin_request(check_target(target), is_target=True, name='target')]
     comp = TIER_COMPOSITION[tier]
     for kind in order:
         for i in range(comp.get(kind, 0)):
             reqs.append(builtin_request(kind, name=f'{kind}_{i}'))
-    # the target is placed last (among the small ones) so its location is as uniform as everybody else's
-    return reqs[1:] + reqs[:1]
+    # the seed's bulb is placed last (among the small ones) so its location is as uniform as everybody else's; the
+    # other targets first (``TARGETS_PLACED_FIRST``)
+    return reqs if target in TARGETS_PLACED_FIRST else reqs[1:] + reqs[:1]
 
 
 def _box(extents, centre) -> trimesh.Trimesh:
@@ -360,7 +384,7 @@ class Scene:
         self.scene_kind = scene_kind or config.scene
         if self.scene_kind not in SCENES:
             raise ValueError(f'scene must be one of {SCENES}, got {self.scene_kind!r}')
-        reqs = list(requests) if requests is not None else tier_requests(config.tier)
+        reqs = list(requests) if requests is not None else tier_requests(config.tier, config.target)
         if sum(r.is_target for r in reqs) != 1:
             raise ValueError(f'a scene needs exactly one target object, got {sum(r.is_target for r in reqs)}')
         self.client = pb.connect(pb.DIRECT)

@@ -13,13 +13,18 @@ parameter)::
         color: [30, 120, 200]  #   RGB 0-255 (default grey)
         mass_kg: 0.2           #   default 0.2
       - builtin: flashlight    # ... or a built-in object: a19_bulb, spiral_bulb, flashlight, fire_extinguisher,
-                               #   spray_bottle (their own colour, mass and size; scale/colour/mass override)
+                               #   spray_bottle, mug, cracker_box, mustard_bottle (their own colour, mass and size;
+                               #   scale/colour/mass override)
         pose: [0.05, -0.02, 30]          # optional explicit pose: [x, y, yaw_deg] standing on the worksurface,
                                          #   or [x, y, z, roll_deg, pitch_deg, yaw_deg] (dropped from there)
                                          #   (count must be 1; explicit poses are not checked for overlap)
       - builtin: a19_bulb
-        target: true           # exactly one entry, with count 1, is the target (red bulb by default)
+        target: true           # exactly one entry, with count 1, is the target (red bulb by default); any entry,
+                               #   a user mesh too: the benchmark's planner then gets that mesh as its known model
         name: target           # optional instance name (default <kind>_<i>; kind = builtin name or file stem)
+    # target: mug              # or, instead of an entry with target: true, a top-level built-in known target
+                               #   (a19_bulb | mug | cracker_box | mustard_bottle), placed like the tiers' target
+                               #   (the bulb after the listed objects, the others before them)
 
 Each mesh is moved so that its lowest point rests at z = 0 with the centre of its footprint box on the z axis (after
 ``scale`` and ``rotate_deg``). Collision uses each mesh's convex hull; rendering uses the mesh itself, so it need
@@ -39,7 +44,7 @@ import trimesh
 import yaml
 
 from sim_bridge import objects as objlib
-from sim_bridge.scene import SCENES, ObjectRequest
+from sim_bridge.scene import SCENES, TARGETS_PLACED_FIRST, ObjectRequest
 
 DEFAULT_COLOR = (160, 160, 160)
 DEFAULT_MASS_KG = 0.2
@@ -85,6 +90,9 @@ def load_scene_file(path: str) -> tuple[Optional[str], list[ObjectRequest]]:
     kind = doc.get('scene')
     if kind is not None and kind not in SCENES:
         raise SceneFileError(f'{path}: scene must be one of {SCENES}, got {kind!r}')
+    top_target = doc.get('target')
+    if top_target is not None and top_target not in objlib.TARGET_KINDS:
+        raise SceneFileError(f"{path}: target must be one of {', '.join(objlib.TARGET_KINDS)}, got {top_target!r}")
     requests: list[ObjectRequest] = []
     for i, entry in enumerate(doc['objects']):
         where = f'{path}: objects[{i}]'
@@ -142,6 +150,16 @@ def load_scene_file(path: str) -> tuple[Optional[str], list[ObjectRequest]]:
                                           pose, None if name is None else str(name),
                                           rest='given' if entry.get('rotate_deg') is not None else None))
     n_targets = sum(r.is_target for r in requests)
+    if top_target is not None:
+        if n_targets:
+            raise SceneFileError(f'{path}: give the target either as the top-level "target: {top_target}" or as an '
+                                 f'entry with target: true, not both')
+        spec = objlib.OBJECT_SPECS[top_target]
+        req = ObjectRequest(top_target, objlib.object_mesh(top_target), spec.color_rgb, spec.mass_kg, True, None,
+                            'target')
+        # placed like the tiers' target: the bulb after the listed objects, the larger targets before them
+        requests = [req] + requests if top_target in TARGETS_PLACED_FIRST else requests + [req]
+        n_targets = 1
     if n_targets != 1:
         raise SceneFileError(f'{path}: exactly one object must have target: true (found {n_targets})')
     return kind, requests

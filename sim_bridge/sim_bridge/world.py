@@ -25,7 +25,8 @@ from avplug_nodes.core.types import RGBDFrame, SuctionGrasp
 from sim_bridge import objects as objlib
 from sim_bridge.camera import DEFAULT_INTRINSICS, RaycastCamera
 from sim_bridge.grasp_execution import GraspExecutionParams, GraspExecutionResult, execute_grasp
-from sim_bridge.scene import ObjectRequest, Scene, SceneCheckpoint, SceneConfig  # noqa: F401  (SceneConfig re-exported)
+from sim_bridge.scene import (ObjectRequest, Scene, SceneCheckpoint, SceneConfig,  # noqa: F401  (SceneConfig re-exported)
+                              check_target)
 from sim_bridge.sensing import SensingModel
 
 FRAME_PERIOD_NS = 1_000_000_000 // 15  # Primesense Carmine at 15 Hz
@@ -266,6 +267,7 @@ class SimWorld:
         return execute_grasp(self.scene, grasp, self.grasp_params, self.current_view.pose())  # planned from here
 
 
-def target_mesh() -> trimesh.Trimesh:
-    """The built-in target (A19 bulb), object frame; the same mesh SimWorld.target_mesh gives for built-in scenes."""
-    return objlib.target_mesh()
+def target_mesh(kind: str = objlib.TARGET_OBJECT) -> trimesh.Trimesh:
+    """A built-in known target (default the A19 bulb; ``objects.TARGET_KINDS``), object frame; the same mesh
+    SimWorld.target_mesh gives for a built-in scene with ``SceneConfig(target=kind)``."""
+    return objlib.object_mesh(check_target(kind))

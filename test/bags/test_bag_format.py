@@ -12,6 +12,7 @@ from std_msgs.msg import Float64, Header, String
 from visualization_msgs.msg import Marker, MarkerArray
 
 from avplug_msgs_py import names
+from avplug_msgs_py.pose import matrix_to_pose_stamped
 from avplug_msgs_py.qos import LATCHED_QOS, SENSOR_DATA_QOS
 from avplug_nodes.tools import bag as bagmod
 from avplug_nodes.tools.bag import BagWriter, bag_info, read_bag, read_bag_raw, type_name_of, typestore
@@ -189,3 +190,27 @@ def test_bag_passes_the_official_mcap_reader_strictly(tmp_path):
     assert data_end.data_section_crc != 0 and next(r for r in records if isinstance(r, Footer)).summary_crc != 0
     # and rosbags (and therefore avplug-bag play / replay) still reads it
     assert [t for t, _m, _t in read_bag(path)] == list(msgs)
+
+
+def test_bag_tf_messages_without_tf2_wheels():
+    """/tf payloads: TFMessage CDR from the rosbags Jazzy typestore, decodable as tf2_msgs/msg/TFMessage."""
+    T = np.eye(4)
+    T[:3, 3] = (0.1, -0.2, 0.55)
+    pose = matrix_to_pose_stamped(T, names.WORLD_FRAME, Time(sec=3, nanosec=25))
+    stamp_ns, cdr = bagmod.camera_tf_cdr(pose)
+    assert stamp_ns == 3_000_000_025
+    msg = typestore().deserialize_cdr(cdr, bagmod.TF_MESSAGE_TYPE)
+    (tf,) = msg.transforms
+    assert (tf.header.frame_id, tf.child_frame_id) == (names.WORLD_FRAME, names.CAMERA_OPTICAL_FRAME)
+    assert (tf.header.stamp.sec, tf.header.stamp.nanosec) == (3, 25)
+    assert (tf.transform.translation.x, tf.transform.translation.y, tf.transform.translation.z) == (0.1, -0.2, 0.55)
+    assert tf.transform.rotation.w == pytest.approx(1.0)
+    assert bagmod.parse_static_transform('world worksurface 0 0 0 0 0 0 1') == (
+        'world', 'worksurface', (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))
+    for bad, needle in (('world a 0 0 0', '9 fields'), ('world a 0 0 x 0 0 0 1', 'numbers'),
+                        ('world a 0 0 0 0 0 0 3', 'unit length')):
+        with pytest.raises(ValueError, match=needle):
+            bagmod.parse_static_transform(bad)
+    # the recorder writes the TF topics itself: never subscribed to by default
+    assert not set(bagmod.TF_TOPICS) & set(bagmod.default_record_topics())
+    assert names.CLOCK_TOPIC in bagmod.default_record_topics()

@@ -47,6 +47,7 @@ def test_bench_planner_param_reaches_the_planner_and_the_summary(tmp_path):
     out = tmp_path / 'o'
     proc = subprocess.run([*BENCH, 'rollouts', '--scene', 'tabletop', '--tier', '1', '--policy', 'avplug',
                            '--rollouts', '1', '--seed', '3', '--max-steps', '2', '--jobs', '0', '--no-execute',
+                           '--probe-scenes', '0',
                            '--planner-param', 'occlusion_aware_gain=false', '--episode-param',
                            'resolution_partial_m=0.05', '--episode-param', 'resolution_full_m=0.05',
                            '--out', str(out)], capture_output=True, text=True, timeout=600)

@@ -20,8 +20,9 @@ from test_bench_table import assert_rows_match_reference
 
 BENCH = [sys.executable, '-m', 'sim_bridge.bench.cli']  # avplug-bench of whichever venv runs the tests
 TIMING_KEYS = {'plan_ms', 'plan_ms_median', 'setup_s', 'wall_s'}  # wall-clock: the only fields allowed to differ
+# the difficulty probes (~30 s a run) only where a test reads them: the jobs=1 run
 ARGS = ['--scene', 'tabletop', '--tier', '1', '--policy', 'avplug', '--rollouts', '3', '--seed', '11',
-        '--max-steps', '4', '--inject-failure', '2:exit']
+        '--max-steps', '4', '--inject-failure', '2:exit', '--probe-scenes', '0']
 
 
 def _run_bench(out: Path, *extra: str) -> dict:
@@ -36,7 +37,8 @@ def _run_bench(out: Path, *extra: str) -> dict:
 @pytest.fixture(scope='module')
 def runs(tmp_path_factory):
     base = tmp_path_factory.mktemp('rollouts')
-    return {jobs: _run_bench(base / f'jobs{jobs}', '--jobs', str(jobs)) for jobs in (1, 2)}
+    return {1: _run_bench(base / 'jobs1', '--jobs', '1', '--probe-scenes', '1'),
+            2: _run_bench(base / 'jobs2', '--jobs', '2')}
 
 
 def _strip_timing(record: dict) -> dict:
@@ -77,6 +79,10 @@ def test_bench_rollouts_table_equals_reference_on_results_json(runs):
         assert line in run['stdout']  # the table is printed too
         for png in ('steps.png', 'distance.png'):
             assert (run['out'] / png).read_bytes()[:4] == b'\x89PNG'
+    # the difficulty table of the probed run: occluded starts, and the lattice probe of its one scene
+    probed = (runs[1]['out'] / 'table.md').read_text()
+    line = next(ln for ln in probed.splitlines() if ln.startswith('| Tabletop | 1 |') and 'AVPLUG' not in ln)
+    assert line.rstrip().endswith('| 1 |') and '%' in line
 
 
 def test_bench_rollouts_dying_worker_is_recorded_not_lost(runs):

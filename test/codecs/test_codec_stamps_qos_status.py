@@ -54,6 +54,14 @@ def test_codec_qos_profiles():
         ReliabilityPolicy.RELIABLE, DurabilityPolicy.TRANSIENT_LOCAL, 1)
     assert (RELIABLE_QOS.reliability, RELIABLE_QOS.durability, RELIABLE_QOS.depth) == (
         ReliabilityPolicy.RELIABLE, DurabilityPolicy.VOLATILE, 10)
+    # camera writers are reliable: a stock reliable reader (rviz2, ros2 topic echo) matches them, as best-effort
+    # readers do; volatile keep-last 5 so a slow reader never holds the camera up
+    from avplug_msgs_py.qos import CAMERA_PUBLISHER_QOS, CLOCK_QOS
+
+    assert (CAMERA_PUBLISHER_QOS.reliability, CAMERA_PUBLISHER_QOS.durability, CAMERA_PUBLISHER_QOS.history,
+            CAMERA_PUBLISHER_QOS.depth) == (ReliabilityPolicy.RELIABLE, DurabilityPolicy.VOLATILE,
+                                            HistoryPolicy.KEEP_LAST, 5)
+    assert (CLOCK_QOS.reliability, CLOCK_QOS.depth) == (ReliabilityPolicy.BEST_EFFORT, 1)  # rclpy's TimeSource
 
 
 def test_codec_qos_per_topic():

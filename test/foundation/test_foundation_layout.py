@@ -151,21 +151,35 @@ def test_colcon_build_installs_every_executable(tmp_path):
     for package in PACKAGES:
         for exe in console_scripts(package):
             assert (ws / 'install' / package / 'lib' / package / exe).is_file(), f'{package}/{exe}'
-    # the install runs in the install's own environment: a console script from it imports its package from it
+    # the real-install data files where `ros2 launch avplug_nodes avplug.launch.py` and run_graph.sh --mode ros2
+    # look for them (issue 13)
+    for rel in ('avplug_nodes/share/avplug_nodes/launch/avplug.launch.py',
+                'avplug_nodes/share/avplug_nodes/config/avplug.yaml',
+                'avplug_msgs_py/share/avplug_msgs_py/config/fastdds_large_data.xml'):
+        assert (ws / 'install' / rel).is_file(), rel
+    assert (ws / 'install/avplug_nodes/share/avplug_nodes/launch/avplug.launch.py').read_bytes() == \
+        (ROOT / 'avplug_nodes/launch/avplug.launch.py').read_bytes()
+    # the install runs in the install's own environment: a console script from it imports its package from it, and
+    # the ament index finds the share folders (what get_package_share_directory / `ros2 pkg prefix` use)
+    share_probe = ('from ament_index_python.packages import get_package_share_directory as s; '
+                   'print(s("avplug_nodes")); print(s("avplug_msgs_py"))')
     probe = subprocess.run(
-        ['bash', '-c', f'source install/setup.bash && {ws}/install/sim_bridge/lib/sim_bridge/avplug-bench --help'],
+        ['bash', '-c', f'source install/setup.bash && {ws}/install/sim_bridge/lib/sim_bridge/avplug-bench --help '
+                       f'&& {VENV_BIN}/python -c \'{share_probe}\''],
         cwd=ws, capture_output=True, text=True, timeout=120, env=env)
     assert probe.returncode == 0, probe.stdout + probe.stderr
     assert 'rollouts' in probe.stdout
+    assert probe.stdout.splitlines()[-2:] == [str(ws / 'install/avplug_nodes/share/avplug_nodes'),
+                                              str(ws / 'install/avplug_msgs_py/share/avplug_msgs_py')]
 
 
 def test_dockerfile_names_only_existing_executables():
     """No Docker engine runs here: check statically what the image would build and run."""
     text = (ROOT / 'docker' / 'Dockerfile').read_text()
     assert text.startswith('#') and re.search(r'^FROM ros:jazzy', text, re.M)
-    assert 'colcon build' in text
+    assert re.search(r'\bcolcon\b[)"]* build', text)
     declared = {pkg: set(console_scripts(pkg)) for pkg in PACKAGES}
-    named = re.findall(r'for exe in ([\w ]+);', text)
+    named = re.findall(r'for exe in ([\w -]+);', text)
     assert named, 'the Dockerfile checks the node executables after colcon build'
     for exe in named[0].split():
         assert exe in declared['avplug_nodes'], exe
@@ -173,11 +187,99 @@ def test_dockerfile_names_only_existing_executables():
         assert pkg in PACKAGES, pkg
         if exe:
             assert exe in declared[pkg], f'{pkg} {exe}'
-    for copied in re.findall(r'^COPY (\S+)', text, re.M):
+    for copied in re.findall(r'^COPY (?!--from=)(\S+)', text, re.M):  # COPY --from=<stage>: from the build stage
         assert (ROOT / copied).exists(), copied
     requirements = [line.split('==')[0] for line in (ROOT / 'docker' / 'requirements-docker.txt').read_text().splitlines()
                     if line.strip() and not line.startswith('#')]
     assert not [r for r in requirements if r.startswith('ros-')], 'the ROS image provides rclpy; pip must not shadow it'
+    # the default command is the demo over `ros2 run` (run_graph.sh --mode ros2)
+    cmd = re.search(r'^CMD (\[.*\])$', text, re.M)
+    assert cmd and 'run_graph.sh' in cmd.group(1) and '"--mode", "ros2"' in cmd.group(1), cmd
+
+
+def _pins(path: Path) -> dict[str, str]:
+    """name (lower case) -> pinned version, from a requirements file."""
+    pins = {}
+    for line in path.read_text().splitlines():
+        line = line.split('#')[0].strip()
+        if line:
+            name, _, version = line.partition('==')
+            assert version, f'{path.name}: {line} is not pinned'
+            pins[name.strip().lower()] = version.strip()
+    return pins
+
+
+# package.xml keys the image's venv serves with pip (pinned) instead of rosdep -> their pip names
+PIP_SERVED_KEYS = {'python3-numpy': 'numpy', 'python3-scipy': 'scipy', 'python3-opencv': 'opencv-python-headless',
+                   'python3-matplotlib': 'matplotlib', 'python3-trimesh-pip': 'trimesh',
+                   'python3-rosbags-pip': 'rosbags', 'python3-pybullet-pip': 'pybullet',
+                   'python3-open3d-pip': 'open3d-cpu'}
+# imports without a rosdep key (PIP_WITHOUT_KEY below) -> their pip names; ray is optional (guarded import)
+PIP_NAMES_WITHOUT_KEY = {'numba': 'numba', 'octomap': 'octomap-python', 'mcap': 'mcap', 'foxglove': 'foxglove-sdk'}
+
+
+def test_dockerfile_builds_a_system_site_packages_venv_and_runs_rosdep():
+    """Issue 13: the image's Python deps live in a venv over the ROS install; rosdep installs the apt keys."""
+    text = (ROOT / 'docker' / 'Dockerfile').read_text()
+    # the RUN instructions, continuation lines joined (comments are not commands)
+    run = '\n'.join(ln for ln in re.sub(r'\s*\\\n\s*', ' ', text).splitlines() if ln.startswith('RUN '))
+    assert re.search(r'python3 -m venv --system-site-packages /opt/avplug-venv', run)
+    assert 'rosdep update' in run
+    m = re.search(r'rosdep install --from-paths ros_ws/src --ignore-src -y --rosdistro jazzy '
+                  r'--skip-keys "([^"]+)"', run)
+    assert m, 'rosdep install of the package.xml keys, with the pip-served keys skipped'
+    skipped = set(m.group(1).split())
+    keys = {e.text for pkg in PACKAGES for e in ET.parse(ROOT / pkg / 'package.xml').getroot()
+            if e.tag.endswith('depend')}
+    pip_keys = {k for k in keys if k.endswith('-pip')} | (keys & set(PIP_SERVED_KEYS))
+    assert skipped == pip_keys, f'skip exactly the keys pip serves: {sorted(skipped ^ pip_keys)}'
+    # pip only into the venv, never over the system's Python (and never apt's numpy-era scientific packages)
+    assert 'PIP_BREAK_SYSTEM_PACKAGES' not in run and not re.search(r'(?<![\w/])pip3? install', run)
+    assert re.search(r'/opt/avplug-venv/bin/pip install .*-r /tmp/requirements-docker\.txt', run)
+    for apt_line in re.findall(r'apt-get install ([^&]+)', run):
+        for key in PIP_SERVED_KEYS:
+            assert not re.search(rf'(?<![\w-]){re.escape(key)}(?![\w-])', apt_line), f'{key} is served by pip'
+    # what rosdep skips, and what has no key at all, comes pinned from requirements-docker.txt (requirements.txt's pins)
+    docker_pins, venv_pins = _pins(ROOT / 'docker' / 'requirements-docker.txt'), _pins(ROOT / 'requirements.txt')
+    needed = {PIP_SERVED_KEYS[k] for k in skipped}
+    for module in PIP_WITHOUT_KEY - {'ray'}:
+        assert module in PIP_NAMES_WITHOUT_KEY, f'{module}: add its pip name to PIP_NAMES_WITHOUT_KEY'
+        needed.add(PIP_NAMES_WITHOUT_KEY[module])
+    assert needed <= set(docker_pins), f'not in docker/requirements-docker.txt: {sorted(needed - set(docker_pins))}'
+    for name, version in docker_pins.items():
+        assert venv_pins.get(name, version) == version, f'{name}: {version} here, {venv_pins[name]} in requirements.txt'
+    # colcon runs under the venv's python (ament_python's executables get its #! line)
+    assert re.search(r'source /opt/avplug-venv/bin/activate && cd ros_ws && python3 "\$\(command -v colcon\)" build',
+                     run)
+    entry = (ROOT / 'docker' / 'entrypoint.sh').read_text()
+    order = [entry.find(s) for s in ('source /opt/ros/jazzy/setup.bash', 'source /opt/avplug-venv/bin/activate',
+                                     'source /avplug/ros_ws/install/setup.bash')]
+    assert -1 not in order and order == sorted(order), 'entrypoint: ROS, then the venv, then the workspace'
+
+
+def test_docker_run_lines_give_fastdds_its_shared_memory():
+    """The Fast DDS profile's 128 MB segments do not fit Docker's default 64 MB /dev/shm: every documented
+    `docker run` (the Dockerfile's header, the README section) passes --shm-size, big enough for several segments."""
+    segment = int(ET.parse(ROOT / 'avplug_msgs_py' / 'avplug_msgs_py' / 'config' / 'fastdds_large_data.xml')
+                  .getroot().find('.//{*}segment_size').text)
+    units = {'': 1, 'b': 1, 'k': 2 ** 10, 'm': 2 ** 20, 'g': 2 ** 30}
+    docs = [ROOT / 'docker' / 'Dockerfile'] + [p for p in (ROOT / 'docs' / 'readme_sections').glob('real_install.md')]
+    runs = [(p.name, line) for p in docs for line in p.read_text().splitlines() if re.search(r'\bdocker run\b', line)]
+    assert any(name == 'Dockerfile' for name, _ in runs), 'the Dockerfile header documents docker run'
+    for name, line in runs:
+        m = re.search(r'--shm-size[= ](\d+)([bkmg]?)\b', line)
+        assert m, f'{name}: {line.strip()}'
+        assert int(m.group(1)) * units[m.group(2)] >= 4 * segment, f'{name}: --shm-size too small for the profile'
+
+
+def test_dockerignore_keeps_local_state_out_of_the_build_context():
+    path = ROOT / '.dockerignore'
+    assert path.is_file()
+    entries = {line.strip().rstrip('/') for line in path.read_text().splitlines()
+               if line.strip() and not line.startswith('#')}
+    for needed in ('.git', '.venv', 'ros_ws/build', 'ros_ws/install', 'ros_ws/log', 'demo_out', 'bench_out'):
+        assert needed in entries, needed
+    assert {'**/__pycache__', '**/*.pyc'} <= entries
 
 
 def test_bootstrap_second_run_is_a_no_op():
@@ -199,7 +301,8 @@ def test_readme_gives_the_two_commands():
 IMPORT_KEYS = {'numpy': 'python3-numpy', 'scipy': 'python3-scipy', 'yaml': 'python3-yaml', 'cv2': 'python3-opencv',
                'matplotlib': 'python3-matplotlib', 'trimesh': 'python3-trimesh-pip', 'open3d': 'python3-open3d-pip',
                'pybullet': 'python3-pybullet-pip', 'rosbags': 'python3-rosbags-pip'}
-PIP_WITHOUT_KEY = {'numba', 'octomap', 'mcap', 'ray'}  # no rosdep key: docker/requirements (ray: optional, guarded)
+PIP_WITHOUT_KEY = {'numba', 'octomap', 'mcap', 'ray', 'foxglove'}  # no rosdep key: docker/requirements (ray: optional,
+# guarded; foxglove: foxglove-sdk, the live view)
 
 
 @pytest.mark.parametrize('package', PACKAGES)

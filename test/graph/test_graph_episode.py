@@ -91,10 +91,29 @@ def test_graph_counter_episode_succeeds_while_a_cpu_hog_keeps_both_cores_busy(tm
     assert_episode_ok(run, 'counter', 'avplug', COUNTER_SEED)
 
 
-def test_graph_gridsearch_episode_succeeds(tmp_path):
-    run = run_launcher(tmp_path / 'demo', 'tabletop', 1, GRIDSEARCH_SEED, 'gridsearch', '--no-bag')
+def test_graph_gridsearch_episode_succeeds_on_simulated_time_with_tf_in_its_bag(tmp_path):
+    """--use-sim-time: every node on sim_bridge's /clock; the bag's times and the frames' stamps are simulated
+    (from 1 s, moves lasting their length over the tool speed), and it carries /clock, /tf and /tf_static."""
+    from avplug_nodes.tools.bag import read_bag
+
+    run = run_launcher(tmp_path / 'demo', 'tabletop', 1, GRIDSEARCH_SEED, 'gridsearch', '--use-sim-time',
+                       '--no-report')
     r = assert_episode_ok(run, 'tabletop', 'gridsearch', GRIDSEARCH_SEED)
     assert r['recoveries'] == 0  # GridSearch never reports zero gain
+    sim_ns = 10**12  # ~17 min of simulated time: far more than an episode, far less than the wall clock's 1.8e18
+    assert all(1_000_000_000 <= s < sim_ns for s in r['stamps_ns']), r['stamps_ns']
+    # moves take simulated time: consecutive frames at least their straight-line distance / 0.25 m/s apart
+    assert all(b - a >= 1e8 for a, b in zip(r['stamps_ns'], r['stamps_ns'][1:])), r['stamps_ns']
+    got = {}
+    for topic, msg, t_ns in read_bag(run.last_json['bag'], topics=[names.CLOCK_TOPIC, names.TF_TOPIC,
+                                                                  names.TF_STATIC_TOPIC, names.CAMERA_POSE_TOPIC]):
+        got.setdefault(topic, []).append((msg, t_ns))
+    assert set(got) == {names.CLOCK_TOPIC, names.TF_TOPIC, names.TF_STATIC_TOPIC, names.CAMERA_POSE_TOPIC}, \
+        sorted(got)
+    assert all(t < sim_ns for msgs in got.values() for _m, t in msgs)  # recorded on simulated time
+    tf_stamps = {m.transforms[0].header.stamp.sec * 10**9 + m.transforms[0].header.stamp.nanosec
+                 for m, _t in got[names.TF_TOPIC]}
+    assert set(r['stamps_ns']) <= tf_stamps  # a transform for every frame the episode observed
 
 
 def test_graph_launcher_stops_every_child_on_sigint(tmp_path):

@@ -37,8 +37,8 @@ LAUNCHER = ROOT / 'ros_ws' / 'run_graph.sh'
 # name -> (argv builder (tmp dir, trial) -> argv, latest stop moment (s) after start)
 # the latest moment covers the executable's start-up on a loaded machine plus a stretch of running
 LATEST_S = {'sim_bridge': 6.0, 'octree_mapper': 3.0, 'target_detector': 2.0, 'suction_grasp_planner': 2.5,
-            'view_planner': 3.5, 'arm_executive': 2.0, 'avplug-bag record': 2.0, 'avplug-bag play': 2.0,
-            'avplug-report': 2.5, 'launcher': 4.0}
+            'view_planner': 3.5, 'arm_executive': 2.0, 'avplug_live': 5.0, 'avplug-bag record': 2.0,
+            'avplug-bag play': 2.0, 'avplug-report': 2.5, 'launcher': 4.0}
 
 
 @pytest.fixture(scope='module')
@@ -59,6 +59,8 @@ def _argv(name: str, tmp: Path, i: int, bag: Path) -> list[str]:
         return [console_script('avplug-report'), str(bag), '--out', str(tmp / f'report_{i}.html')]
     if name == 'launcher':
         return ['bash', str(LAUNCHER), '--out', str(tmp / f'graph_{i}'), '--no-report', '--grace', '10']
+    if name == 'avplug_live':  # a free port each: three trials run at a time
+        return [console_script(name), '--ros-args', '-p', 'port:=0']
     if name == 'arm_executive':
         return [console_script(name), '--ros-args', '-p', f'result_path:={tmp / f"result_{i}.json"}',
                 '-p', 'startup_timeout_s:=60.0']

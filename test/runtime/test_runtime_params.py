@@ -125,3 +125,11 @@ def test_runtime_every_node_exits_2_with_one_line_on_a_bad_parameter(exe, arg, w
     lines = [ln for ln in (proc.stdout + proc.stderr).splitlines() if ln.strip()
              and not ln.startswith('pybullet build time')]
     assert len(lines) == 1 and lines[0].startswith(f'{exe}: ') and words in lines[0], lines
+
+
+def test_runtime_an_unparsable_ros_argument_exits_2():
+    """rcl refuses '-p host:=' in rclpy.init: exit 2 with the reason (an init that failed is not a shutdown)."""
+    proc = subprocess.run([console_script('target_detector'), '--ros-args', '-p', 'host:='], capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert 'target_detector: bad --ros-args' in proc.stderr

@@ -109,3 +109,29 @@ def test_runtime_atomic_write_and_exit_code_without_a_signal(run):
 def test_runtime_a_real_error_still_fails_with_its_traceback(run):
     proc, _, _ = run('error')
     assert proc.returncode == 1 and 'RuntimeError: a real bug' in proc.stderr
+
+
+def test_runtime_a_hanging_middleware_teardown_is_bounded(tmp_path):
+    """run_node: once on_exit has returned, a teardown step that never returns (seen once: an executor stop) ends
+    the process with its exit code after TEARDOWN_LIMIT_S instead of hanging until a supervisor's SIGKILL."""
+    marker = tmp_path / 'on_exit_ran'
+    script = textwrap.dedent(f'''
+        import sys, time
+        from avplug_nodes import node_runner
+        node_runner.TEARDOWN_LIMIT_S = 1.0
+        from rclpy.executors import SingleThreadedExecutor
+        SingleThreadedExecutor.shutdown = lambda self, timeout_sec=None: time.sleep(3600)
+
+        def make_node():
+            import rclpy
+            return rclpy.create_node('hang_test')
+
+        def on_exit(node):
+            open({str(marker)!r}, 'w').write('ok')
+
+        sys.exit(node_runner.run_node(make_node, [], name='hang_test', spin=lambda n, e: 3, on_exit=on_exit))
+    ''')
+    proc = subprocess.run([sys.executable, '-c', script], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 3, proc.stderr
+    assert marker.read_text() == 'ok'  # what the node records is done before the bound applies
+    assert 'executor shutdown did not return within 1 s' in proc.stderr

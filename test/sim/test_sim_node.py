@@ -107,3 +107,35 @@ def test_sim_node_publishes_all_topics_and_serves_commands(node_processes, ros_n
     assert info['seed'] == 3 and info['stamp_ns'] > before
     assert ros_node.spin_until(lambda: info['stamp_ns'] in stamps(names.DEPTH_IMAGE_TOPIC), 30.0)
     assert proc.alive()
+
+
+def test_sim_node_publishes_clock_and_stamps_frames_on_simulated_time(node_processes, ros_node):
+    """use_sim_time: /clock from 1 s on, advancing while idle; a frame's stamp is the simulated time of its capture
+    and a move advances the clock by at least its straight-line length over tool_speed_m_s."""
+    from rosgraph_msgs.msg import Clock
+
+    from avplug_msgs_py.qos import CLOCK_QOS
+
+    speed = 0.5
+    node_processes.start('sim_bridge', ros_args=['-p', 'use_sim_time:=true', '-p', 'initial_view:=30,0,0,0',
+                                                 '-p', 'idle_rate_hz:=0.0', '-p', f'tool_speed_m_s:={speed}'])
+    n = ros_node.node
+    clocks: list[int] = []
+    poses: list[PoseStamped] = []
+    n.create_subscription(Clock, names.CLOCK_TOPIC, lambda m: clocks.append(stamp_to_ns(m.clock)), CLOCK_QOS)
+    n.create_subscription(PoseStamped, names.CAMERA_POSE_TOPIC, poses.append, SENSOR_DATA_QOS)
+    move = n.create_client(GetPlan, names.SIM_MOVE_CAMERA_SERVICE)
+    assert ros_node.spin_until(lambda: len(clocks) >= 10 and move.service_is_ready(), 90.0), len(clocks)
+    assert clocks == sorted(clocks) and 10**9 <= clocks[0] < 10**12  # simulated, not the wall clock's ~1.8e18
+    sphere = SCENE_SPHERES['tabletop']
+    start = View.from_arrays(sphere.position(30.0, 0.0), (0.0, 0.0, 0.0))
+    goal = View.from_arrays(sphere.position(45.0, -60.0), (0.02, 0.01, 0.0))
+    before = clocks[-1]
+    moved, stamp, reason = sim_msgs.decode_move_response(
+        ros_node.call_service(move, sim_msgs.encode_move_request(goal.pose()), 60.0))
+    assert moved, reason
+    min_duration_ns = np.linalg.norm(goal.p - start.p) / speed * 1e9
+    assert stamp - before >= 0.99 * min_duration_ns
+    assert ros_node.spin_until(lambda: clocks[-1] >= stamp and any(stamp_to_ns(p.header.stamp) == stamp
+                                                                   for p in poses), 30.0)
+    assert stamp < 10**12

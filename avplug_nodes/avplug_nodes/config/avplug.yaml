@@ -8,6 +8,8 @@
     tier: 1                # 1 | 2 | 3 (clutter level, seed §4)
     seed: 0                # scene seed: scene, initial view and planner randomness derive from it
     policy: avplug         # avplug | gridsearch (the view_planner's policy; the executive records it)
+    target: a19_bulb       # a19_bulb | mug | cracker_box | mustard_bottle: the known target the sim_bridge places
+                           # and whose packaged model (avplug_nodes/models/<target>.stl) the view_planner plans with
 
 sim_bridge:
   ros__parameters:

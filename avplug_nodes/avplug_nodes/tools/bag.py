@@ -7,16 +7,25 @@ Payloads are the CDR bytes of ``rclpy.serialization.serialize_message`` (or the 
 stored untouched, so a read gives back the exact bytes and header stamps. Each connection carries the ROS 2 type name
 (``sensor_msgs/msg/Image``), the message definition and RIHS01 type hash from the rosbags Jazzy typestore (what
 ``ros2 bag`` and Foxglove need to decode) and the offered QoS profiles of the recorded publishers. The bag's
-timestamps are receive times (ns of the recorder's ROS clock); header stamps stay inside the payloads.
+timestamps are receive times (ns of the recorder's ROS clock: simulated time under ``use_sim_time``, from ``/clock``);
+header stamps stay inside the payloads.
+
+TF without tf2 wheels: when the camera pose is among the recorded topics, the recorder writes ``/tf_static`` (the ``static_transforms`` parameter, default
+``world -> worksurface`` identity) once, and ``/tf`` (``world -> wrist_camera_optical_frame``, stamped with the pose's
+header stamp) for every new camera pose on ``/wrist_camera/pose``, as ``tf2_msgs/msg/TFMessage`` serialized through the
+rosbags Jazzy typestore, so Foxglove / RViz / ``ros2 bag play`` can place ``/wrist_camera/points`` in ``world``.
+``play`` publishes ``/clock`` (``rosgraph_msgs/Clock``) on the bag's timeline, so nodes run with ``use_sim_time``
+see the recorded time at any ``--rate``; topics whose type has no Python message class here (``/tf``) are skipped.
 
 Commands:
   avplug-bag record --out DIR [--topics T ...] [--duration S] [--max-messages N]
                                                 (SIGINT / SIGTERM close the bag properly)
-  avplug-bag play BAG [--rate R] [--topics T ...] [--loop yes|no] [--wait-for-subscribers N]
+  avplug-bag play BAG [--rate R] [--topics T ...] [--loop yes|no] [--wait-for-subscribers N] [--clock yes|no]
   avplug-bag info BAG
 
 Library: ``BagWriter``, ``read_bag(path, topics=None) -> iterator of (topic, msg, t_ns)``, ``read_bag_raw``,
-``bag_info``, ``format_info``, ``BagRecorder`` (an rclpy node), ``play_bag``.
+``bag_info``, ``format_info``, ``BagRecorder`` (an rclpy node), ``play_bag``, ``message_definition`` (the ros2msg
+schema text of a type, shared with the live view).
 """
 from __future__ import annotations
 
@@ -36,7 +45,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from avplug_msgs_py import names
 from avplug_nodes import shutdown
-from avplug_nodes.node_runner import run_node
+from avplug_nodes.node_runner import run_node, steady_timer
 from avplug_nodes.tools.cli import OneLineArgumentParser
 
 NS_PER_S = 1_000_000_000
@@ -51,15 +60,90 @@ def typestore():
     return _TYPESTORE
 
 
+# written by the recorder itself from the camera pose (no tf2 here), never subscribed to
+TF_TOPICS = (names.TF_TOPIC, names.TF_STATIC_TOPIC)
+TF_MESSAGE_TYPE = 'tf2_msgs/msg/TFMessage'
+DEFAULT_STATIC_TRANSFORMS = (f'{names.WORLD_FRAME} {names.WORKSURFACE_FRAME} 0 0 0 0 0 0 1',)
+
+
 def default_record_topics() -> list[str]:
-    """Every topic constant of ``avplug_msgs_py.names`` (``*_TOPIC``), in the order they are declared."""
-    return [v for k, v in vars(names).items() if k.endswith('_TOPIC') and isinstance(v, str)]
+    """Every topic constant of ``avplug_msgs_py.names`` (``*_TOPIC``), in the order they are declared, but the TF
+    topics (the recorder writes those itself, ``TF_TOPICS``)."""
+    return [v for k, v in vars(names).items()
+            if k.endswith('_TOPIC') and isinstance(v, str) and v not in TF_TOPICS]
+
+
+# --- TF messages without tf2 wheels: CDR through the rosbags typestore ---------------------------------------
+def parse_static_transform(text: str) -> tuple[str, str, tuple[float, ...], tuple[float, ...]]:
+    """``'parent child x y z qx qy qz qw'`` (metres, unit quaternion) -> (parent, child, xyz, xyzw);
+    ValueError naming what is wrong."""
+    parts = str(text).split()
+    if len(parts) != 9:
+        raise ValueError(f"static transform {text!r}: expected 'parent child x y z qx qy qz qw' (9 fields)")
+    try:
+        vals = [float(v) for v in parts[2:]]
+    except ValueError:
+        raise ValueError(f'static transform {text!r}: x y z qx qy qz qw must be numbers') from None
+    q = vals[3:]
+    norm = sum(v * v for v in q) ** 0.5
+    if not all(abs(v) < float('inf') for v in vals) or abs(norm - 1.0) > 1e-3:
+        raise ValueError(f'static transform {text!r}: the quaternion must be finite and of unit length '
+                         f'(|q| = {norm:.4f})')
+    return parts[0], parts[1], tuple(vals[:3]), tuple(v / norm for v in q)
+
+
+def tf_message_cdr(transforms: Sequence[tuple[str, str, int, Sequence[float], Sequence[float]]]) -> bytes:
+    """A ``tf2_msgs/msg/TFMessage`` as CDR bytes: one ``TransformStamped`` per (parent, child, stamp_ns,
+    translation xyz in metres, rotation quaternion xyzw), serialized by the rosbags Jazzy typestore."""
+    ts = typestore()
+    Time = ts.types['builtin_interfaces/msg/Time']
+    Header = ts.types['std_msgs/msg/Header']
+    Vector3 = ts.types['geometry_msgs/msg/Vector3']
+    Quaternion = ts.types['geometry_msgs/msg/Quaternion']
+    Transform = ts.types['geometry_msgs/msg/Transform']
+    TransformStamped = ts.types['geometry_msgs/msg/TransformStamped']
+    out = []
+    for parent, child, stamp_ns, xyz, q in transforms:
+        sec, nanosec = divmod(int(stamp_ns), NS_PER_S)
+        out.append(TransformStamped(
+            header=Header(stamp=Time(sec=sec, nanosec=nanosec), frame_id=str(parent)), child_frame_id=str(child),
+            transform=Transform(translation=Vector3(x=float(xyz[0]), y=float(xyz[1]), z=float(xyz[2])),
+                                rotation=Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])))))
+    msg = ts.types[TF_MESSAGE_TYPE](transforms=out)
+    return bytes(ts.serialize_cdr(msg, TF_MESSAGE_TYPE))
+
+
+def camera_tf_cdr(pose_stamped) -> tuple[int, bytes]:
+    """An rclpy ``geometry_msgs/PoseStamped`` of the camera (CAMERA_POSE_TOPIC, in its header frame) -> (stamp_ns,
+    the ``/tf`` TFMessage CDR of header frame -> CAMERA_OPTICAL_FRAME at the pose's stamp)."""
+    st = pose_stamped.header.stamp
+    stamp_ns = int(st.sec) * NS_PER_S + int(st.nanosec)
+    p, q = pose_stamped.pose.position, pose_stamped.pose.orientation
+    parent = pose_stamped.header.frame_id or names.WORLD_FRAME
+    return stamp_ns, tf_message_cdr([(parent, names.CAMERA_OPTICAL_FRAME, stamp_ns, (p.x, p.y, p.z),
+                                      (q.x, q.y, q.z, q.w))])
+
+
+def _tf_qos(static: bool):
+    from avplug_msgs_py.qos import TF_QOS, TF_STATIC_QOS
+
+    return TF_STATIC_QOS if static else TF_QOS
 
 
 def type_name_of(msg_or_class) -> str:
     """ROS 2 type name of a message instance or class: ``sensor_msgs.msg.Image`` -> ``sensor_msgs/msg/Image``."""
     cls = msg_or_class if isinstance(msg_or_class, type) else type(msg_or_class)
     return f'{cls.__module__.split(".")[0]}/msg/{cls.__name__}'
+
+
+def message_definition(type_name: str) -> str:
+    """The ``ros2msg`` schema text of a standard Jazzy type as rosbag2 stores it in MCAP (the type's .msg, then each
+    nested type's after a line of 80 ``=`` and ``MSG: pkg/Name``); what the bags and the live view (``avplug_live``)
+    give Foxglove to decode CDR payloads. ValueError when the Jazzy typestore does not know the type."""
+    ts = typestore()
+    if type_name not in ts.fielddefs:
+        raise ValueError(f'{type_name!r} is not a standard ROS 2 Jazzy interface (no message definition)')
+    return ts.generate_msgdef(type_name, ros_version=2)[0]
 
 
 def message_class(type_name: str):
@@ -149,11 +233,13 @@ class BagWriter:
         if type_name not in ts.fielddefs:
             raise ValueError(f'type {type_name!r} of topic {topic!r} is not a standard ROS 2 Jazzy interface '
                              '(no message definition to store)')
+        msgdef = message_definition(type_name)
         qos = [q if isinstance(q, Qos) else rclpy_qos_to_bag(q) for q in qos_profiles]
         with self._lock:
             if topic in self._connections:
                 raise ValueError(f'topic {topic!r} is already declared in {self.path}')
-            self._connections[topic] = self._writer.add_connection(topic, type_name, typestore=ts,
+            self._connections[topic] = self._writer.add_connection(topic, type_name, msgdef=msgdef,
+                                                                   rihs01=ts.hash_rihs01(type_name),
                                                                    offered_qos_profiles=qos)
             self._types[topic] = type_name
             self.counts[topic] = 0
@@ -242,15 +328,22 @@ def read_bag_raw(path, topics: Optional[Iterable[str]] = None) -> Iterator[tuple
 
 
 def read_bag(path, topics: Optional[Iterable[str]] = None) -> Iterator[tuple[str, object, int]]:
-    """(topic, rclpy message, t_ns) in bag-time order, optionally only ``topics``."""
+    """(topic, message, t_ns) in bag-time order, optionally only ``topics``: an rclpy message, or for a type with no
+    Python class installed (``tf2_msgs/msg/TFMessage`` here) the rosbags typestore's dataclass of it."""
     from rclpy.serialization import deserialize_message
 
     classes: dict[str, object] = {}
     for topic, type_name, data, t_ns in read_bag_raw(path, topics):
-        cls = classes.get(type_name)
+        if type_name not in classes:
+            try:
+                classes[type_name] = message_class(type_name)
+            except ValueError:
+                classes[type_name] = None
+        cls = classes[type_name]
         if cls is None:
-            cls = classes[type_name] = message_class(type_name)
-        yield topic, deserialize_message(data, cls), t_ns
+            yield topic, typestore().deserialize_cdr(data, type_name), t_ns
+        else:
+            yield topic, deserialize_message(data, cls), t_ns
 
 
 def header_stamp_ns(data: bytes) -> int:
@@ -343,8 +436,27 @@ def _define_recorder_class():
             self._subs: dict[str, object] = {}
             self._skipped: set[str] = set()
             self.declare_parameter('discovery_period_s', 0.5)
+            self.declare_parameter('write_tf', True)
+            self.declare_parameter('static_transforms', list(DEFAULT_STATIC_TRANSFORMS))
+            # /tf comes from the camera pose: written when the pose is recorded (``--topics`` without it: no TF)
+            self.write_tf = bool(self.get_parameter('write_tf').value) and names.CAMERA_POSE_TOPIC in self.topics
+            # ValueError (-> a one-line parameter error) for a malformed entry, before anything is written
+            try:
+                self._static = [parse_static_transform(t) for t in self.get_parameter('static_transforms').value]
+            except ValueError as exc:
+                from avplug_nodes.node_runner import ParameterError
+
+                raise ParameterError(f'parameter static_transforms: {exc}') from None
+            self._static_written = False
+            self._tf_stamps: dict[int, None] = {}  # the camera pose stamps already in /tf (the newest 256)
+            self._pose_class = None
+            if self.write_tf:
+                self.topics = [t for t in self.topics if t not in TF_TOPICS]
+                for topic, static in ((names.TF_STATIC_TOPIC, True), (names.TF_TOPIC, False)):
+                    if not self.writer.has_topic(topic):
+                        self.writer.add_topic(topic, TF_MESSAGE_TYPE, [_tf_qos(static)])
             self._discover()
-            self.create_timer(float(self.get_parameter('discovery_period_s').value), self._discover)
+            steady_timer(self, float(self.get_parameter('discovery_period_s').value), self._discover)
 
         def _discover(self) -> None:
             graph = dict(self.get_topic_names_and_types())
@@ -377,10 +489,38 @@ def _define_recorder_class():
         def _on_message(self, topic: str, data: bytes) -> None:
             if self.max_messages is not None and self.total >= self.max_messages:
                 return
-            self.writer.write(topic, data, self.get_clock().now().nanoseconds)
+            t_ns = self.get_clock().now().nanoseconds
+            if self.write_tf and not self._static_written:
+                self.write_static_transforms(t_ns)
+            self.writer.write(topic, data, t_ns)
             self.total += 1
             if self.writer.counts[topic] == 1:
                 self.get_logger().info(f'first message on {topic}')
+            if self.write_tf and topic == names.CAMERA_POSE_TOPIC:
+                self._write_camera_tf(data, t_ns)
+
+        def write_static_transforms(self, t_ns: int) -> None:
+            """/tf_static once (at the first recorded message, so a sim-time bag has it at sim time)."""
+            self._static_written = True
+            self.writer.write(names.TF_STATIC_TOPIC, tf_message_cdr(
+                [(parent, child, t_ns, xyz, q) for parent, child, xyz, q in self._static]), t_ns)
+
+        def _write_camera_tf(self, data: bytes, t_ns: int) -> None:
+            from rclpy.serialization import deserialize_message
+
+            if self._pose_class is None:
+                self._pose_class = message_class('geometry_msgs/msg/PoseStamped')
+            try:
+                stamp_ns, cdr = camera_tf_cdr(deserialize_message(data, self._pose_class))
+            except Exception as exc:  # noqa: BLE001 - a foreign type on the pose topic: record it, no /tf
+                self.get_logger().warning(f'no /tf from a {names.CAMERA_POSE_TOPIC} message: {exc}',
+                                          throttle_duration_sec=10.0)
+                return
+            if stamp_ns not in self._tf_stamps:  # sim_bridge's idle re-publication repeats a stamp
+                self._tf_stamps[stamp_ns] = None
+                if len(self._tf_stamps) > 256:
+                    self._tf_stamps.pop(next(iter(self._tf_stamps)))
+                self.writer.write(names.TF_TOPIC, cdr, t_ns)
 
         @property
         def done(self) -> bool:
@@ -436,26 +576,54 @@ def _record(args) -> int:
 
 # --- playback ---------------------------------------------------------------------------------------------------
 def play_bag(node, path, rate: float = 1.0, topics: Optional[Iterable[str]] = None, loop: bool = False,
-             wait_for_subscribers: int = 0, wait_timeout_s: float = 10.0, should_stop=lambda: False) -> int:
+             wait_for_subscribers: int = 0, wait_timeout_s: float = 10.0, should_stop=lambda: False,
+             clock: bool = True, clock_period_s: float = 0.02) -> int:
     """Republish a bag's messages from ``node`` at recorded timing / ``rate`` (0 = as fast as possible, in order),
-    with the recorded QoS (latched topics latched). Publishers are created for every topic first; with
-    ``wait_for_subscribers`` N it then waits (at most ``wait_timeout_s``) until the publishers have N matched
-    subscriptions in total (so the first messages are not lost to DDS discovery).
-    Returns the number of messages published."""
+    with the recorded QoS (latched topics latched). Publishers are created for every topic first (a topic whose type
+    has no Python class here, e.g. ``/tf``, is skipped with one log line); with ``wait_for_subscribers`` N it then
+    waits (at most ``wait_timeout_s``) until the publishers have N matched subscriptions in total, ``/clock``'s
+    included (so the first messages are not lost to DDS discovery).
+
+    ``clock``: also publish ``/clock`` on the bag's timeline (rosbag2's ``--clock``): the bag time of each message
+    just before it, and every ``clock_period_s`` of wall time in between (the bag time reached at ``rate``; never past
+    the next message), so a node with ``use_sim_time`` sees the recorded time at any rate. A ``/clock`` recorded in
+    the bag is not replayed then (this one replaces it). Returns the number of messages published."""
+    from rosgraph_msgs.msg import Clock
+
+    from avplug_msgs_py.qos import CLOCK_QOS
+    from avplug_msgs_py.stamps import ns_to_stamp
+
     info = bag_info(path)
     wanted = None if topics is None else set(topics)
     publishers = {}
     for t in info['topics']:
         if wanted is not None and t.name not in wanted:
             continue
-        publishers[t.name] = node.create_publisher(message_class(t.type_name), t.name, bag_qos_to_rclpy(t.qos))
+        if clock and t.name == names.CLOCK_TOPIC:
+            continue
+        try:
+            cls = message_class(t.type_name)
+        except ValueError as exc:
+            node.get_logger().info(f'not playing {t.name}: {exc}')
+            continue
+        publishers[t.name] = node.create_publisher(cls, t.name, bag_qos_to_rclpy(t.qos))
+    clock_pub = node.create_publisher(Clock, names.CLOCK_TOPIC, CLOCK_QOS) if clock else None
+
+    def publish_clock(t_ns: int) -> None:
+        if clock_pub is not None:
+            clock_pub.publish(Clock(clock=ns_to_stamp(int(t_ns))))
+
     if wait_for_subscribers > 0:
         deadline = time.monotonic() + wait_timeout_s
         while time.monotonic() < deadline and not should_stop():
-            if sum(p.get_subscription_count() for p in publishers.values()) >= wait_for_subscribers:
+            matched = sum(p.get_subscription_count() for p in publishers.values())
+            if clock_pub is not None:
+                matched += clock_pub.get_subscription_count()  # the nodes on simulated time
+            if matched >= wait_for_subscribers:
                 break
             time.sleep(0.02)
-    node.get_logger().info(f'playing {path}: {len(publishers)} topics at rate {rate:g}')
+    node.get_logger().info(f'playing {path}: {len(publishers)} topics at rate {rate:g}'
+                           + (', publishing /clock' if clock else ''))
     published = 0
     while True:
         wall0 = time.monotonic()
@@ -466,10 +634,14 @@ def play_bag(node, path, rate: float = 1.0, topics: Optional[Iterable[str]] = No
             if t0 is None:
                 t0 = t_ns
             if rate > 0:
-                # sleep in small slices so a stop request is honoured promptly
+                # sleep in small slices so a stop request is honoured promptly; /clock ticks on the bag timeline
                 target = wall0 + (t_ns - t0) / 1e9 / rate
                 while (delay := target - time.monotonic()) > 0 and not should_stop():
-                    time.sleep(min(delay, 0.05))
+                    time.sleep(min(delay, clock_period_s if clock else 0.05))
+                    if clock:
+                        elapsed_ns = (time.monotonic() - wall0) * 1e9 * rate
+                        publish_clock(min(t0 + int(elapsed_ns), t_ns))
+            publish_clock(t_ns)
             publishers[topic].publish(data)
             published += 1
         if not loop or t0 is None:
@@ -504,7 +676,7 @@ def _play(args) -> int:
         # publishing needs no spinning; the executor only services the node's own graph events in between
         count[0] = play_bag(node, args.bag, rate=args.rate, topics=args.topics or None, loop=args.loop == 'yes',
                             wait_for_subscribers=args.wait_for_subscribers, wait_timeout_s=args.wait_timeout,
-                            should_stop=should_stop)
+                            should_stop=should_stop, clock=args.clock == 'yes')
         # keep latched data available a moment for late subscribers before the publishers go away
         deadline = time.monotonic() + args.linger
         while time.monotonic() < deadline and not should_stop():
@@ -574,8 +746,11 @@ def build_parser() -> argparse.ArgumentParser:
     play.add_argument('--topics', nargs='+', default=None)
     play.add_argument('--loop', choices=['yes', 'no'], nargs='?', const='yes', default='no')
     play.add_argument('--wait-for-subscribers', type=_non_negative_int, default=0, metavar='N',
-                      help='before playing, wait until N subscriptions (summed over topics) have matched')
+                      help='before playing, wait until N subscriptions (summed over topics, /clock included) '
+                           'have matched')
     play.add_argument('--wait-timeout', type=_positive, default=10.0, metavar='S')
+    play.add_argument('--clock', choices=['yes', 'no'], default='yes',
+                      help='publish /clock on the bag timeline for nodes with use_sim_time (default yes)')
     play.add_argument('--linger', type=float, default=0.5, metavar='S',
                       help='keep the publishers up S seconds after the last message')
     info = sub.add_parser('info', help='topics, types, counts and duration of a bag')

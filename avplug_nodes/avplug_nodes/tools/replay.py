@@ -25,7 +25,6 @@ same views the planner published on CHOSEN_VIEW_TOPIC (``recorded_views(bag_path
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 from typing import Optional, Union
 
 import numpy as np
@@ -54,7 +53,8 @@ class ReplayParams:
     avplug_params: Optional[object] = None  # AvplugParams; None = defaults
     hsv_params: Optional[object] = None  # HsvParams; None = defaults
     grid_step_deg: float = 5.0
-    target_mesh_path: Optional[str] = None  # None = the packaged models/a19_bulb.stl
+    target: str = 'a19_bulb'  # the packaged target model (avplug_nodes.target_models), as the view_planner's
+    target_mesh_path: Optional[str] = None  # another mesh file instead; None = the packaged ``target``
     start_stamp_ns: Optional[int] = None
     resolution_rule: str = 'seed'  # 'seed' (arm_executive's default) | 'fixed'; overrides episode_params'
 
@@ -165,10 +165,12 @@ class _Cores:
             raise ValueError(f"replay params mask_source: expected 'hsv' or 'ground_truth', got {p.mask_source!r}")
         mesh = None
         if p.policy == 'avplug':
-            import trimesh
+            from avplug_nodes import target_models
 
-            mesh_path = p.target_mesh_path or str(Path(__file__).resolve().parents[1] / 'models' / 'a19_bulb.stl')
-            mesh = trimesh.load(mesh_path, force='mesh')
+            try:
+                mesh = target_models.load_mesh(p.target_mesh_path or target_models.model_path(p.target))
+            except (ValueError, FileNotFoundError) as exc:
+                raise ValueError(f'replay params target: {exc}') from None
         from avplug_nodes.core.view_planner import AvplugParams
         try:
             self.planner = make_view_planner(p.policy, self.sphere, mesh, p.avplug_params or AvplugParams(),

@@ -2,8 +2,9 @@
 
 A rollout record is the CONTRACT ``results.json`` entry: ``scene, tier, policy, seed, oracle, sensing, arm,
 grasp_found, success, steps, distance_m (metres on V), plan_ms (list, one per planning call), failure`` plus extras
-(``index``, ``objects_disturbed``, ``recoveries``, ``initially_visible``, ...). ``summarize(records)`` groups them by
-(scene, tier, policy) and gives:
+(``index``, ``objects_disturbed``, ``recoveries``, ``initially_visible``, ...) and ``target`` (the known target's
+kind; a record without one is the seed's ``a19_bulb``). ``summarize(records)`` groups them by (target, scene, tier,
+policy) and gives:
 
 * ``success_rate``: the target came out (found **and** extracted; the table's lead column); ``found_rate``: a grasp
   was found (the seed's success, beside it);
@@ -15,9 +16,11 @@ grasp_found, success, steps, distance_m (metres on V), plan_ms (list, one per pl
   scene and start view (same ``index``); a rollout that found no grasp counts ``max_steps + 1`` steps (worse than
   any that did). 1.0 when every pair ties; None for AVPLUG itself or without pairs.
 
-``difficulty(records, probes)``: per (scene, tier), the fraction of rollouts whose target starts fully occluded and
-the fraction of the GridSearch lattice from which the target is graspable (probed on a sample of the scenes, see
-``rollouts.probe_lattice``).
+``difficulty(records, probes)``: per (target, scene, tier), the fraction of rollouts whose target starts fully
+occluded and the fraction of the GridSearch lattice from which the target is graspable (probed on a sample of the
+scenes, see ``rollouts.probe_lattice``).
+
+Tables: a Target column leads as soon as any row's target is not the bulb; bulb-only tables keep the seed's layout.
 
 Statistics: median and IQR use ``numpy.percentile`` with its default linear interpolation (IQR = P75 - P25); a group
 without a found grasp has ``None`` medians (shown as an em dash).
@@ -32,6 +35,18 @@ import numpy as np
 SCENE_ORDER = ('tabletop', 'counter', 'physical_counter')
 POLICY_ORDER = ('gridsearch', 'random', 'nbv', 'avplug')  # the seed lists GridSearch first in each tier
 POLICY_LABEL = {'gridsearch': 'GridSearch', 'random': 'Random', 'nbv': 'NBV', 'avplug': 'AVPLUG'}
+DEFAULT_TARGET = 'a19_bulb'
+TARGET_ORDER = ('a19_bulb', 'mug', 'cracker_box', 'mustard_bottle')  # sim_bridge.objects.TARGET_KINDS
+TARGET_LABEL = {'a19_bulb': 'A19 bulb', 'mug': 'Mug', 'cracker_box': 'Cracker box', 'mustard_bottle': 'Mustard bottle'}
+
+
+def target_of(record: dict) -> str:
+    """The record's (or row's) target kind; records from before targets existed are the bulb's."""
+    return str(record.get('target') or DEFAULT_TARGET)
+
+
+def _target_rank(target: str) -> tuple:
+    return (TARGET_ORDER.index(target) if target in TARGET_ORDER else len(TARGET_ORDER), target)
 
 
 def _median(values: Sequence[float]) -> Optional[float]:
@@ -46,17 +61,20 @@ def _iqr(values: Sequence[float]) -> Optional[float]:
 
 
 def _group_key(record: dict) -> tuple:
+    """(target rank, target, scene rank, scene, tier, policy rank, policy): table order."""
     scene = str(record['scene'])
     scene_rank = SCENE_ORDER.index(scene) if scene in SCENE_ORDER else len(SCENE_ORDER)
     policy = str(record['policy'])
     policy_rank = POLICY_ORDER.index(policy) if policy in POLICY_ORDER else len(POLICY_ORDER)
-    return (scene_rank, scene, int(record['tier']), policy_rank, policy)
+    return (*_target_rank(target_of(record)), scene_rank, scene, int(record['tier']), policy_rank, policy)
 
 
-def paired_steps(records: Sequence[dict], scene: str, tier: int, policy: str, max_steps: int) -> dict[int, float]:
+def paired_steps(records: Sequence[dict], scene: str, tier: int, policy: str, max_steps: int,
+                 target: str = DEFAULT_TARGET) -> dict[int, float]:
     """index -> steps of one configuration's rollouts (a rollout without a found grasp: ``max_steps + 1``)."""
     return {int(r.get('index', 0)): (float(r['steps']) if r.get('grasp_found') else float(max_steps + 1))
-            for r in records if (r['scene'], int(r['tier']), r['policy']) == (scene, tier, policy)}
+            for r in records
+            if (r['scene'], int(r['tier']), r['policy'], target_of(r)) == (scene, tier, policy, target)}
 
 
 def wilcoxon_less(a: Sequence[float], b: Sequence[float]) -> Optional[float]:
@@ -73,9 +91,10 @@ def wilcoxon_less(a: Sequence[float], b: Sequence[float]) -> Optional[float]:
 
 
 def summarize(records: Iterable[dict], max_steps: int = 212) -> list[dict]:
-    """Rollout records -> one row per (scene, tier, policy), in the seed's order (scene, tier, GridSearch first).
+    """Rollout records -> one row per (target, scene, tier, policy), in the seed's order (target, scene, tier,
+    GridSearch first).
 
-    Row keys: scene, tier, policy, rollouts, successes, success_rate (0..1, found and extracted), found,
+    Row keys: target, scene, tier, policy, rollouts, successes, success_rate (0..1, found and extracted), found,
     found_rate (the seed's success), steps_median, steps_iqr, distance_median_m, distance_iqr_m (rollouts that found
     a grasp; None when none did), plan_ms_median (over every plan call; None when none planned), disturbed_mean
     (objects disturbed per executed grasp; None when none was executed), recoveries_total, refusals_total (moves the
@@ -89,7 +108,7 @@ def summarize(records: Iterable[dict], max_steps: int = 212) -> list[dict]:
     rows = []
     for key in sorted(groups):
         recs = groups[key]
-        scene, tier, policy = key[1], key[2], key[4]
+        target, scene, tier, policy = key[1], key[3], key[4], key[6]
         found = [r for r in recs if r.get('grasp_found')]
         steps = [float(r['steps']) for r in found]
         dist = [float(r['distance_m']) for r in found]
@@ -101,14 +120,14 @@ def summarize(records: Iterable[dict], max_steps: int = 212) -> list[dict]:
                 reason = str(r.get('failure') or ('not executed' if r.get('grasp_found') else 'unknown'))
                 failures[reason] = failures.get(reason, 0) + 1
         p_value = None
-        if policy != 'avplug' and (scene, tier, 'avplug') in {(k[1], k[2], k[4]) for k in groups}:
-            mine = paired_steps(records, scene, tier, policy, max_steps)
-            theirs = paired_steps(records, scene, tier, 'avplug', max_steps)
+        if policy != 'avplug' and (target, scene, tier, 'avplug') in {(k[1], k[3], k[4], k[6]) for k in groups}:
+            mine = paired_steps(records, scene, tier, policy, max_steps, target)
+            theirs = paired_steps(records, scene, tier, 'avplug', max_steps, target)
             common = sorted(set(mine) & set(theirs))
             p_value = wilcoxon_less([theirs[i] for i in common], [mine[i] for i in common])
         successes = sum(bool(r.get('success')) for r in recs)
         rows.append({
-            'scene': scene, 'tier': tier, 'policy': policy,
+            'target': target, 'scene': scene, 'tier': tier, 'policy': policy,
             'rollouts': len(recs), 'successes': successes, 'success_rate': successes / len(recs),
             'found': len(found), 'found_rate': len(found) / len(recs),
             'steps_median': _median(steps), 'steps_iqr': _iqr(steps),
@@ -126,24 +145,26 @@ def summarize(records: Iterable[dict], max_steps: int = 212) -> list[dict]:
 
 
 def difficulty(records: Iterable[dict], probes: Iterable[dict] = ()) -> list[dict]:
-    """Per (scene, tier): rollouts (distinct start views), fully_occluded_fraction (target not visible from the start
-    view), lattice_graspable (mean fraction of the GridSearch lattice views from which the target is graspable over
+    """Per (target, scene, tier): target, scene, tier, rollouts (distinct start views), fully_occluded_fraction
+    (target not visible from the start view), lattice_graspable (mean fraction of the GridSearch lattice views from which the target is graspable over
     the probed scenes), lattice_graspable_min / _max, probed_scenes (module docstring)."""
     starts: dict[tuple, dict[int, bool]] = {}
     for r in records:
         if r.get('initially_visible') is not None:
-            starts.setdefault((r['scene'], int(r['tier'])), {})[int(r.get('index', 0))] = bool(r['initially_visible'])
+            starts.setdefault((target_of(r), r['scene'], int(r['tier'])), {})[int(r.get('index', 0))] = \
+                bool(r['initially_visible'])
     fractions: dict[tuple, list[float]] = {}
     for p in probes:
         if p.get('graspable_fraction') is not None:
-            fractions.setdefault((p['scene'], int(p['tier'])), []).append(float(p['graspable_fraction']))
+            fractions.setdefault((target_of(p), p['scene'], int(p['tier'])), []).append(float(p['graspable_fraction']))
     out = []
     keys = sorted(set(starts) | set(fractions),
-                  key=lambda k: (SCENE_ORDER.index(k[0]) if k[0] in SCENE_ORDER else 99, k[0], k[1]))
+                  key=lambda k: (*_target_rank(k[0]), SCENE_ORDER.index(k[1]) if k[1] in SCENE_ORDER else 99, k[1],
+                                 k[2]))
     for k in keys:
         vis = list(starts.get(k, {}).values())
         fr = fractions.get(k, [])
-        out.append({'scene': k[0], 'tier': k[1], 'rollouts': len(vis),
+        out.append({'target': k[0], 'scene': k[1], 'tier': k[2], 'rollouts': len(vis),
                     'fully_occluded_fraction': (sum(not v for v in vis) / len(vis)) if vis else None,
                     'lattice_graspable': float(np.mean(fr)) if fr else None,
                     'lattice_graspable_min': float(np.min(fr)) if fr else None,
@@ -165,16 +186,29 @@ def _p(value: Optional[float]) -> str:
     return f'{value:.1e}' if value < 1e-3 else f'{value:.3f}'
 
 
+def target_label(target: str) -> str:
+    """'A19 bulb', 'Mug', ... (a scene file's own target kind as it is)."""
+    return TARGET_LABEL.get(target, target)
+
+
+def _shows_target(rows: Sequence[dict]) -> bool:
+    """Whether a table needs its Target column: some row's target is not the bulb."""
+    return any(target_of(r) != DEFAULT_TARGET for r in rows)
+
+
 def format_table(rows: Sequence[dict]) -> str:
-    """Markdown table: success (extracted) first, the seed's found rate beside it, then Table 4.1's columns."""
+    """Markdown table: success (extracted) first, the seed's found rate beside it, then Table 4.1's columns; a
+    leading Target column when not every row is the bulb's."""
+    lead, rule = ('| Target ', '|---') if _shows_target(rows) else ('', '')
     lines = [
-        '| Scene | Tier | Policy | Success (extracted) | Grasp found (seed) | Steps median | Steps IQR '
+        lead + '| Scene | Tier | Policy | Success (extracted) | Grasp found (seed) | Steps median | Steps IQR '
         '| Distance median [m] | Distance IQR [m] | p (AVPLUG fewer steps) | Plan median [ms] | Disturbed/grasp '
         '| Recoveries | Refused moves |',
-        '|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|',
+        rule + '|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|',
     ]
     for row in rows:
         lines.append(
+            (f'| {target_label(target_of(row))} ' if lead else '') +
             f"| {row['scene'].capitalize()} | {row['tier']} | {POLICY_LABEL.get(row['policy'], row['policy'])} "
             f"| {100.0 * row['success_rate']:.0f} % ({row['successes']}/{row['rollouts']}) "
             f"| {100.0 * row['found_rate']:.0f} % ({row['found']}/{row['rollouts']}) "
@@ -186,13 +220,15 @@ def format_table(rows: Sequence[dict]) -> str:
 
 
 def format_difficulty(rows: Sequence[dict]) -> str:
-    """Markdown table of ``difficulty``'s rows."""
-    lines = ['| Scene | Tier | Target fully occluded at start | Lattice views with a grasp (mean, min-max) '
-             '| Probed scenes |', '|---|---|---:|---:|---:|']
+    """Markdown table of ``difficulty``'s rows (a leading Target column as in ``format_table``)."""
+    lead, rule = ('| Target ', '|---') if _shows_target(rows) else ('', '')
+    lines = [lead + '| Scene | Tier | Target fully occluded at start | Lattice views with a grasp (mean, min-max) '
+             '| Probed scenes |', rule + '|---|---|---:|---:|---:|']
     for r in rows:
         span = ('' if r['lattice_graspable'] is None else
                 f" ({_pct(r['lattice_graspable_min'])}-{_pct(r['lattice_graspable_max'])})")
-        lines.append(f"| {r['scene'].capitalize()} | {r['tier']} | {_pct(r['fully_occluded_fraction'])} "
+        lines.append((f'| {target_label(target_of(r))} ' if lead else '') +
+                     f"| {r['scene'].capitalize()} | {r['tier']} | {_pct(r['fully_occluded_fraction'])} "
                      f"| {_pct(r['lattice_graspable'])}{span} | {r['probed_scenes']} |")
     return '\n'.join(lines) + '\n'
 
@@ -200,7 +236,8 @@ def format_difficulty(rows: Sequence[dict]) -> str:
 def plot_boxes(records: Sequence[dict], metric: str, path: Path) -> None:
     """Fig. 4.2-style horizontal box plots of ``metric`` ('steps' or 'distance_m') for rollouts that found a grasp.
 
-    One panel per policy (each axis its own scale, as the seed's GridSearch panel), one box per scene x tier.
+    One panel per policy (each axis its own scale, as the seed's GridSearch panel), one box per scene x tier (x
+    target, when there are several).
     """
     import matplotlib
 
@@ -209,18 +246,21 @@ def plot_boxes(records: Sequence[dict], metric: str, path: Path) -> None:
 
     policies = sorted({str(r['policy']) for r in records},
                       key=lambda p: POLICY_ORDER.index(p) if p in POLICY_ORDER else len(POLICY_ORDER))
-    labels = sorted({(str(r['scene']), int(r['tier'])) for r in records},
-                    key=lambda st: (SCENE_ORDER.index(st[0]) if st[0] in SCENE_ORDER else 99, st[0], st[1]))
+    labels = sorted({(target_of(r), str(r['scene']), int(r['tier'])) for r in records},
+                    key=lambda k: (*_target_rank(k[0]), SCENE_ORDER.index(k[1]) if k[1] in SCENE_ORDER else 99, k[1],
+                                   k[2]))
+    several = len({k[0] for k in labels}) > 1
     fig, axes = plt.subplots(1, max(1, len(policies)), figsize=(5.0 * max(1, len(policies)), 0.5 * len(labels) + 1.5),
                              squeeze=False, sharey=True)
     unit = 'Steps to a grasp' if metric == 'steps' else 'Distance travelled on V [m]'
     for ax, policy in zip(axes[0], policies):
         data = [[float(r[metric]) for r in records
-                 if r['policy'] == policy and (r['scene'], int(r['tier'])) == st and r.get('grasp_found')]
+                 if r['policy'] == policy and (target_of(r), r['scene'], int(r['tier'])) == st and r.get('grasp_found')]
                 for st in labels]
         # matplotlib cannot draw an empty box; a NaN-only box keeps the row in place and draws nothing
         data = [d if d else [np.nan] for d in data]
-        ax.boxplot(data, orientation='horizontal', tick_labels=[f'{s} T{t}' for s, t in labels], showfliers=True)
+        ticks = [(f'{target_label(g)} ' if several else '') + f'{s} T{t}' for g, s, t in labels]
+        ax.boxplot(data, orientation='horizontal', tick_labels=ticks, showfliers=True)
         ax.set_title(POLICY_LABEL.get(policy, policy))
         ax.set_xlabel(unit)
         ax.set_xlim(left=0.0)

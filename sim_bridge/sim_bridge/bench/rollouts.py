@@ -1,8 +1,8 @@
 """`avplug-bench rollouts`: the seed's Table 4.1 and Fig. 4.2 — AVPLUG against GridSearch, Random and NBV over seeded
 sim scenes, on the seed's protocol.
 
-For every configuration (scene x tier x policy) it runs N rollouts of ``sim_bridge.inprocess.run_rollouts`` (the same
-episode loop and cores the ROS graph runs, in-process), then writes
+For every configuration (target x scene x tier x policy) it runs N rollouts of ``sim_bridge.inprocess.run_rollouts``
+(the same episode loop and cores the ROS graph runs, in-process), then writes
 
 * ``DIR/results.json``: ``{"rollouts": [record, ...], "probes": [...], "summary": {"configs": [row, ...],
   "difficulty": [...], ...}}`` (CONTRACT.md; a record is documented in ``sim_bridge.inprocess``, a row in
@@ -19,8 +19,15 @@ Difficulty probes: for the first ``--probe-scenes`` scenes of each (scene, tier)
 the GridSearch lattice is rendered and the oracle asked whether the target is graspable from it
 (``probe_lattice``); they run as tasks beside the rollouts.
 
+Targets (``--target a19_bulb|mug|cracker_box|mustard_bottle|all``, default ``a19_bulb``, the seed's): the tiers' known
+target (``sim_bridge.objects.TARGET_KINDS``); the planner gets its mesh. ``all`` runs each target as its own
+configurations, like ``--scene all``. A scene file names its own target (an entry with ``target: true`` or a top-level
+``target:``), so ``--target`` does not go with ``--scene-file``; its records carry the file's target kind.
+
 Reproducibility: rollout i of (scene, tier) gets the scene seed ``rollout_seed(S, scene, tier, i)``, the same for every
-policy, so all policies face the same scenes and initial views (the p-values pair them). One task per scene
+policy and every target, so all policies face the same scenes and initial views (the p-values pair them); a target's
+scene and its start view (sampled for it) follow from that seed. The bulb's scenes and start views are those from
+before targets existed. One task per scene and target
 (``group_tasks``): its worker builds the scene and samples the start view once, then runs each policy from that same
 checkpointed state (``inprocess.run_rollouts``), so the records (all but wall-clock timings) are identical whatever
 ``--jobs``, ``--backend`` or ``--policy`` subset.
@@ -45,6 +52,7 @@ instance without ``--address``).
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import signal
@@ -61,6 +69,8 @@ from avplug_nodes import shutdown
 
 SCENES = ('tabletop', 'counter')
 TIERS = (1, 2, 3)
+TARGETS = ('a19_bulb', 'mug', 'cracker_box', 'mustard_bottle')  # sim_bridge.objects.TARGET_KINDS (a test checks)
+DEFAULT_TARGET = 'a19_bulb'
 POLICIES = ('avplug', 'gridsearch', 'random', 'nbv')  # avplug_nodes.core.policies.POLICIES
 TABLE_POLICY_ORDER = ('gridsearch', 'random', 'nbv', 'avplug')
 ORACLES = ('dexnet3', 'planarity')
@@ -86,6 +96,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--scene', default='all', choices=SCENES + ('all',))
     parser.add_argument('--tier', default='all', choices=[str(t) for t in TIERS] + ['all'])
     parser.add_argument('--policy', default='all', choices=POLICIES + ('all',))
+    parser.add_argument('--target', default=None, choices=TARGETS + ('all',),
+                        help=f"the tiers' known target (default {DEFAULT_TARGET}, the seed's); 'all' runs each as its "
+                             'own configurations; not with --scene-file (the file names its target)')
     parser.add_argument('--rollouts', type=int, default=6, help='rollouts per configuration (the seed: 100)')
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--jobs', type=int, default=max(1, os.cpu_count() or 1),
@@ -186,8 +199,18 @@ def parse_episode_params(specs: list[str]) -> dict:
     return parse_overrides(ExecutiveParams, specs, '--episode-param')
 
 
+def targets_of(args: argparse.Namespace) -> tuple[str, ...]:
+    """The targets to run: ``--target`` (None: the default; 'all': every one), or with ``--scene-file`` the kind of
+    the file's target (``args.scene_file_target``, set by ``main``; the bulb if not set)."""
+    if args.scene_file is not None:
+        return (getattr(args, 'scene_file_target', None) or DEFAULT_TARGET,)
+    target = getattr(args, 'target', None) or DEFAULT_TARGET
+    return TARGETS if target == 'all' else (target,)
+
+
 def build_configs(args: argparse.Namespace) -> list[dict]:
     """The rollout configs (plain dicts of RolloutConfig fields), configuration-major, in table order."""
+    targets = targets_of(args)
     scenes = SCENES if args.scene == 'all' else (args.scene,)
     tiers = TIERS if args.tier == 'all' else (int(args.tier),)
     policies = TABLE_POLICY_ORDER if args.policy == 'all' else (args.policy,)
@@ -196,32 +219,32 @@ def build_configs(args: argparse.Namespace) -> list[dict]:
     episode_params = parse_episode_params(getattr(args, 'episode_param', []))
     grasp_params = parse_grasp_params(getattr(args, 'grasp_param', []))
     configs = []
-    for scene in scenes:
-        for tier in tiers:
-            for policy in policies:
-                for i in range(args.rollouts):
-                    configs.append({
-                        'scene': scene, 'tier': tier, 'policy': policy,
-                        'seed': rollout_seed(args.seed, scene, tier, i), 'index': i,
-                        'scene_file': args.scene_file, 'max_steps': args.max_steps, 'oracle': args.oracle,
-                        'detector': args.detector, 'execute_grasp': not args.no_execute,
-                        'sensing': args.sensing, 'arm': args.arm,
-                        'inject_failure': inject_mode if inject_index == i else None,
-                        'planner_params': dict(planner_params), 'episode_params': dict(episode_params),
-                        'grasp_params': dict(grasp_params),
-                    })
+    for target, scene, tier, policy in itertools.product(targets, scenes, tiers, policies):
+        for i in range(args.rollouts):
+            configs.append({
+                'scene': scene, 'tier': tier, 'target': target, 'policy': policy,
+                'seed': rollout_seed(args.seed, scene, tier, i), 'index': i,
+                'scene_file': args.scene_file, 'max_steps': args.max_steps, 'oracle': args.oracle,
+                'detector': args.detector, 'execute_grasp': not args.no_execute,
+                'sensing': args.sensing, 'arm': args.arm,
+                'inject_failure': inject_mode if inject_index == i else None,
+                'planner_params': dict(planner_params), 'episode_params': dict(episode_params),
+                'grasp_params': dict(grasp_params),
+            })
     return configs
 
 
 def build_probes(args: argparse.Namespace) -> list[dict]:
-    """The difficulty probes: one per (scene, tier) x the first ``--probe-scenes`` rollout seeds."""
+    """The difficulty probes: one per (target, scene, tier) x the first ``--probe-scenes`` rollout seeds."""
     if args.scene_file is not None:
         return []
     scenes = SCENES if args.scene == 'all' else (args.scene,)
     tiers = TIERS if args.tier == 'all' else (int(args.tier),)
-    return [{'probe': 'lattice', 'scene': scene, 'tier': tier, 'seed': rollout_seed(args.seed, scene, tier, i),
-             'index': i, 'oracle': args.oracle, 'sensing': args.sensing}
-            for scene in scenes for tier in tiers for i in range(min(args.probe_scenes, args.rollouts))]
+    return [{'probe': 'lattice', 'scene': scene, 'tier': tier, 'target': target,
+             'seed': rollout_seed(args.seed, scene, tier, i), 'index': i, 'oracle': args.oracle,
+             'sensing': args.sensing}
+            for target in targets_of(args) for scene in scenes for tier in tiers
+            for i in range(min(args.probe_scenes, args.rollouts))]
 
 
 def probe_lattice(probe: dict) -> dict:
@@ -233,7 +256,8 @@ def probe_lattice(probe: dict) -> dict:
 
     t0 = time.perf_counter()
     out = dict(probe)
-    world = SimWorld(SceneConfig(probe['scene'], probe['tier'], probe['seed'], sensing=probe.get('sensing', 'ideal')))
+    world = SimWorld(SceneConfig(probe['scene'], probe['tier'], probe['seed'], sensing=probe.get('sensing', 'ideal'),
+                                 target=probe.get('target', DEFAULT_TARGET)))
     try:
         if not world.scene.settled:
             out['failure'] = 'scene did not settle'
@@ -250,12 +274,13 @@ def probe_lattice(probe: dict) -> dict:
 
 
 def group_tasks(configs: list[dict]) -> list[dict]:
-    """One task per scene — (scene, tier, rollout index) — holding every policy's config of it, in config order:
-    the worker builds the scene and samples its start view once and runs each policy from that state
+    """One task per scene — (target, scene, tier, rollout index) — holding every policy's config of it, in config
+    order: the worker builds the scene and samples its start view once and runs each policy from that state
     (``inprocess.run_rollouts``). ``slots`` are the configs' positions in ``configs``."""
     groups: dict[tuple, dict] = {}
     for i, cfg in enumerate(configs):
-        task = groups.setdefault((cfg['scene'], cfg['tier'], cfg['index']), {'group': [], 'slots': []})
+        key = (cfg.get('target', DEFAULT_TARGET), cfg['scene'], cfg['tier'], cfg['index'])
+        task = groups.setdefault(key, {'group': [], 'slots': []})
         task['group'].append(cfg)
         task['slots'].append(i)
     return list(groups.values())
@@ -462,6 +487,16 @@ def main(args: argparse.Namespace) -> int:
         return _fail(f'--max-steps must be >= 1, got {args.max_steps}')
     if args.scene_file is not None and not Path(args.scene_file).is_file():
         return _fail(f'--scene-file {args.scene_file!r} is not a readable file')
+    if args.scene_file is not None and args.target is not None:
+        return _fail('--target picks the built-in tiers\' target; a scene file names its own (an entry with '
+                     '"target: true", or a top-level "target:"): leave --target out')
+    if args.scene_file is not None:
+        from sim_bridge.scene_file import SceneFileError, load_scene_file
+
+        try:  # the file's target kind labels its records (and a bad file fails here, once, not in every worker)
+            args.scene_file_target = next(r.kind for r in load_scene_file(args.scene_file)[1] if r.is_target)
+        except SceneFileError as exc:
+            return _fail(str(exc))
     if args.address is not None and args.backend != 'ray':
         return _fail('--address needs --backend ray')
     realistic = args.sensing == 'realistic'
@@ -523,7 +558,7 @@ def _write_outputs(args, configs: list[dict], records: list[dict], probes: list[
     rows = summarize(records, args.max_steps)
     hardness = difficulty(records, probes)
     summary = {
-        'configs': rows, 'difficulty': hardness, 'oracle': args.oracle,
+        'configs': rows, 'difficulty': hardness, 'oracle': args.oracle, 'targets': list(targets_of(args)),
         'rollouts_per_config': args.rollouts, 'seed': args.seed, 'jobs': args.jobs,
         'backend': args.backend, 'scene_file': args.scene_file, 'max_steps': args.max_steps,
         'detector': args.detector, 'sensing': args.sensing, 'arm': args.arm,
@@ -537,7 +572,8 @@ def _write_outputs(args, configs: list[dict], records: list[dict], probes: list[
     shutdown.write_text_atomic(out / 'results.json', json.dumps({'rollouts': records, 'probes': probes,
                                                                 'summary': summary}, indent=1) + '\n')
     table = format_table(rows) + '\n' + format_difficulty(hardness)
-    header = (f'Rollouts: {args.rollouts} per configuration, seed {args.seed}, oracle {args.oracle}, sensing '
+    header = (f'Rollouts: {args.rollouts} per configuration, seed {args.seed}, target '
+              f"{', '.join(targets_of(args))}, oracle {args.oracle}, sensing "
               f'{args.sensing}, detector {args.detector}, arm {args.arm}, {args.jobs} jobs '
               f'({args.backend}), {wall_s:.0f} s wall, load {load_before:.1f} -> {os.getloadavg()[0]:.1f} on '
               f'{os.cpu_count()} CPUs.'
