@@ -50,6 +50,9 @@ CANDIDATE_VIEWS_TOPIC = '/avplug/planner/candidates'  # geometry_msgs/PoseArray
 CANDIDATE_GAINS_TOPIC = '/avplug/planner/gains'  # visualization_msgs/MarkerArray coloured by gain
 PLAN_TIME_TOPIC = '/avplug/planner/plan_time_ms'  # std_msgs/Float64
 PLANNER_RESET_SERVICE = '/avplug/planner/reset'  # std_srvs/Trigger: new episode (GridSearch forgets its visits)
+# nav_msgs/GetPlan, see avplug_msgs_py.plan_msgs.make_refused_view_request: the arm refused a move to the view
+# (goal = its camera pose), so the planner proposes something else next (EpisodeIO.note_refused over ROS)
+PLANNER_NOTE_REFUSED_SERVICE = '/avplug/planner/note_refused'
 PLANNER_STATUS_TOPIC = '/avplug/planner/status'  # std_msgs/String, one JSON object per plan (latched), see plan_msgs
 
 # --- arm_executive ----------------------------------------------------------------------------------------------
@@ -84,6 +87,7 @@ PROVIDERS = {
     PLAN_GRASP_SERVICE: 'suction_grasp_planner',
     PLAN_VIEW_SERVICE: 'view_planner',
     PLANNER_RESET_SERVICE: 'view_planner',
+    PLANNER_NOTE_REFUSED_SERVICE: 'view_planner',
     PLANNER_STATUS_TOPIC: 'view_planner',
 }
 
@@ -99,6 +103,7 @@ SERVICE_NODE_TOPICS = {
     PLAN_GRASP_SERVICE: GRASP_CANDIDATES_TOPIC,
     PLAN_VIEW_SERVICE: PLANNER_STATUS_TOPIC,
     PLANNER_RESET_SERVICE: PLANNER_STATUS_TOPIC,
+    PLANNER_NOTE_REFUSED_SERVICE: PLANNER_STATUS_TOPIC,
     MAP_RESET_SERVICE: SUPPORT_PLANE_TOPIC,
     SIM_MOVE_CAMERA_SERVICE: SIM_STATUS_TOPIC,
     SIM_EXECUTE_GRASP_SERVICE: SIM_STATUS_TOPIC,

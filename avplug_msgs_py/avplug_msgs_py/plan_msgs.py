@@ -93,6 +93,25 @@ def parse_plan_request(req: GetPlan.Request) -> tuple[np.ndarray, int]:
     return T, stamp_to_ns(req.goal.header.stamp)
 
 
+def make_refused_view_request(view) -> GetPlan.Request:
+    """PLANNER_NOTE_REFUSED_SERVICE request: goal = the camera pose (a View or 4x4 T_world_camera) of a view the
+    arm refused to move to, in world."""
+    req = GetPlan.Request()
+    req.goal.header = Header(frame_id=names.WORLD_FRAME)
+    req.goal.pose = matrix_to_pose(_as_matrix(view))
+    req.start.header = Header(frame_id=names.WORLD_FRAME)
+    req.start.pose.orientation.w = 1.0
+    return req
+
+
+def parse_refused_view_request(req: GetPlan.Request) -> np.ndarray:
+    """-> T_world_camera of the refused view. MessageDecodeError on a bad pose or one that is no view of the
+    worksurface."""
+    T = pose_stamped_to_matrix(req.goal, expected_frame=names.WORLD_FRAME)
+    look_at_of_pose(T)
+    return T
+
+
 # -------------------------------------------------------------------------------------------------------- response
 def views_to_path(views: Iterable, stamp: StampLike, frame_id: str = names.WORLD_FRAME) -> Path:
     """Ranked views (Views or 4x4 T_world_camera), best first -> nav_msgs/Path of camera optical poses."""

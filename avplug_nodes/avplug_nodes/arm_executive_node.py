@@ -180,6 +180,8 @@ class ArmExecutive(Node):
         self._grasp_cli = self.create_client(Trigger, names.PLAN_GRASP_SERVICE)
         self._view_cli = self.create_client(GetPlan, names.PLAN_VIEW_SERVICE)
         self._planner_reset_cli = self.create_client(Trigger, names.PLANNER_RESET_SERVICE)
+        self._refused_cli = self.create_client(GetPlan, names.PLANNER_NOTE_REFUSED_SERVICE)
+        self._refused_unheard = False  # said once when the planner offers no note_refused service
         self._map_reset_cli = self.create_client(Trigger, names.MAP_RESET_SERVICE)
         self._move_cli = self.create_client(GetPlan, names.SIM_MOVE_CAMERA_SERVICE)
         self._exec_cli = self.create_client(GetPlan, names.SIM_EXECUTE_GRASP_SERVICE)
@@ -490,6 +492,18 @@ class ArmExecutive(Node):
             return MoveOutcome(False, reason or 'refused by the arm')
         self._latest_stamp_ns = stamp
         return MoveOutcome(True)
+
+    def note_refused(self, view: View) -> None:
+        """EpisodeIO.note_refused over ROS: tell the view_planner (PLANNER_NOTE_REFUSED_SERVICE) so its next plan
+        offers another view. A planner without the service (an older or a user's node) is told nothing, once."""
+        if not self.spin_until(self._refused_cli.service_is_ready, min(2.0, self.node_params.service_wait_s)):
+            if not self._refused_unheard:
+                self._refused_unheard = True
+                self.get_logger().warning(f'{names.PLANNER_NOTE_REFUSED_SERVICE} not offered by the view planner: '
+                                          'refused views are not reported to it')
+            return
+        self._call(self._refused_cli, plan_msgs.make_refused_view_request(view), self.node_params.reset_timeout_s,
+                   'note refused view')
 
     def execute_grasp(self, grasp: SuctionGrasp) -> dict:
         n_before = len(self._grasp_results)

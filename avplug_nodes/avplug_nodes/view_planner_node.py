@@ -152,6 +152,9 @@ class ViewPlannerNode(Node):
                                  qos_for_topic(names.TARGET_POINTS_TOPIC), callback_group=inputs)
         self.create_service(GetPlan, names.PLAN_VIEW_SERVICE, self._on_plan, callback_group=services)
         self.create_service(Trigger, names.PLANNER_RESET_SERVICE, self._on_reset, callback_group=services)
+        # same group as the plan service: a refusal is in the planner before the next plan request is served
+        self.create_service(GetPlan, names.PLANNER_NOTE_REFUSED_SERVICE, self._on_note_refused,
+                            callback_group=services)
         self.chosen_pub = self.create_publisher(PoseStamped, names.CHOSEN_VIEW_TOPIC,
                                                 qos_for_topic(names.CHOSEN_VIEW_TOPIC))
         self.candidates_pub = self.create_publisher(PoseArray, names.CANDIDATE_VIEWS_TOPIC,
@@ -225,6 +228,24 @@ class ViewPlannerNode(Node):
         self._pending_reset = True
         response.success = True
         response.message = 'planner reset: the next plan request starts a new episode'
+        return response
+
+    def _on_note_refused(self, request: GetPlan.Request, response: GetPlan.Response) -> GetPlan.Response:
+        """The arm refused the move to this view: the planner does not propose it (or one next to it) again this
+        episode (``note_refused`` of the policy; GridSearch's raster just moves on). Empty path; a malformed pose
+        is one warning, and the frame id of the answer says 'refused: <reason>'."""
+        response.plan = PathMsg()
+        response.plan.header.frame_id = names.WORLD_FRAME
+        try:
+            view = View.from_pose(plan_msgs.parse_refused_view_request(request))
+        except (MessageDecodeError, ValueError) as exc:
+            self.get_logger().warning(f'{names.PLANNER_NOTE_REFUSED_SERVICE}: dropped a malformed view: {exc}')
+            response.plan.header.frame_id = f'refused: {exc}'
+            return response
+        if self._pending_reset:
+            return response  # a new episode starts with the next plan request: nothing to remember yet
+        self.planner.note_refused(view)
+        self.get_logger().info(f'refused view noted: position {np.round(view.p, 3).tolist()}')
         return response
 
     def _inputs_ready(self, stamp_ns: int, resolution_m: float = 0.0) -> bool:

@@ -30,8 +30,9 @@ class FakeGraph:
     plans: per plan call, a list of views (empty -> the given empty status)."""
 
     def __init__(self, node, grasp_ok_after: int, plans: list, empty_status: str = 'zero_gain',
-                 refuse_first_move: bool = False):
+                 refuse_first_move: bool = False, offer_note_refused: bool = True):
         self.node = node
+        self.refused_views: list[View] = []
         self.grasp_ok_after = grasp_ok_after
         self.plans = list(plans)
         self.empty_status = empty_status
@@ -60,6 +61,8 @@ class FakeGraph:
         node.create_service(Trigger, names.MAP_RESET_SERVICE, self.on_trigger('map_reset'))
         node.create_service(GetPlan, names.SIM_MOVE_CAMERA_SERVICE, self.on_move)
         node.create_service(GetPlan, names.SIM_EXECUTE_GRASP_SERVICE, self.on_execute)
+        if offer_note_refused:
+            node.create_service(GetPlan, names.PLANNER_NOTE_REFUSED_SERVICE, self.on_note_refused)
         self.timer = node.create_timer(0.2, self.publish_frame)  # idle-rate republication, same stamp
 
     def publish_frame(self) -> None:
@@ -110,6 +113,11 @@ class FakeGraph:
         self.time_pub.publish(Float64(data=7.0))
         self.status_pub.publish(json_to_string_msg(plan_msgs.plan_status(
             status, 'avplug', self.stamp_ns, gains=[0.5] * len(views), plan_ms=7.0)))
+        return resp
+
+    def on_note_refused(self, req, resp):
+        self.refused_views.append(View.from_pose(plan_msgs.parse_refused_view_request(req)))
+        self.calls.append('note_refused')
         return resp
 
     def on_move(self, req, resp):
@@ -214,13 +222,23 @@ def test_graph_executive_fake_zero_gain_twice_fails_no_view_left(node_processes,
     assert graph.calls.count('map_reset') == 2  # at start, and the recovery
 
 
-def test_graph_executive_fake_refused_move_then_next_view(node_processes, ros_node, tmp_path):
+@pytest.mark.parametrize('offer_note_refused', [True, False], ids=['planner-told', 'planner-without-service'])
+def test_graph_executive_fake_refused_move_then_next_view(node_processes, ros_node, tmp_path, offer_note_refused):
+    """A refused move: the executive tells the planner (PLANNER_NOTE_REFUSED_SERVICE) and moves to the next
+    ranked view; a planner without that service is reported once and the episode goes on."""
     a, b = View.from_arrays(SPHERE.position(60.0, 40.0)), View.from_arrays(SPHERE.position(30.0, -30.0))
-    graph = FakeGraph(ros_node.node, grasp_ok_after=1, plans=[[a, b]], refuse_first_move=True)
+    graph = FakeGraph(ros_node.node, grasp_ok_after=1, plans=[[a, b]], refuse_first_move=True,
+                      offer_note_refused=offer_note_refused)
     proc, r = run_executive(node_processes, ros_node, tmp_path, graph, '-p', 'execute_grasp:=false')
     assert proc.proc.returncode == 0, proc.log_text()
-    assert r['grasp_found'] is True and r['success'] is None and r['steps'] == 1
+    assert r['grasp_found'] is True and r['success'] is None and r['steps'] == 1 and r['refusals'] == 1
     assert r['views'][-1]['position'] == pytest.approx(list(b.position))
+    if offer_note_refused:
+        assert len(graph.refused_views) == 1
+        assert graph.refused_views[0].position == pytest.approx(list(a.position), abs=1e-9)
+        assert graph.calls.index('note_refused') == graph.calls.index('refused') + 1
+    else:
+        assert proc.log_text().count('refused views are not reported to it') == 1
 
 
 def test_graph_executive_missing_graph_fails_to_start_with_the_reason(node_processes, tmp_path):

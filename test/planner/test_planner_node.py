@@ -100,6 +100,26 @@ def test_planner_node_avplug_answers_from_another_process(ros_node, node_process
     chosen = View.from_pose(plan_msgs.path_to_poses(plan_msgs.views_to_path([views[0]], 0))[0])
     np.testing.assert_allclose(chosen.p, views[0].p, atol=1e-6)
 
+    # 1b. the arm refused the best view (the executive's note_refused): the next plan does not offer it again
+    refused_cli = ros_node.node.create_client(GetPlan, names.PLANNER_NOTE_REFUSED_SERVICE)
+    resp = ros_node.call_service(refused_cli, plan_msgs.make_refused_view_request(views[0]), ANSWER_S,
+                                 wait_for_service_s=DISCOVERY_S)
+    assert resp.plan.header.frame_id == names.WORLD_FRAME and len(resp.plan.poses) == 0
+    assert proc.wait_for_log('refused view noted', DISCOVERY_S)
+    resp, status = client.plan(current, 1_000)
+    again = views_from_pairs(plan_msgs.path_to_view_pairs(resp.plan))
+    assert status['status'] == 'ok' and len(again) > 0
+    from avplug_nodes.core.sphere import REFUSED_VIEW_ANGLE_DEG, VisitedViews
+
+    near_refused = VisitedViews(REFUSED_VIEW_ANGLE_DEG)
+    near_refused.add(views[0])
+    assert not near_refused.mask(np.array([v.p for v in again]), np.array([v.c for v in again])).any()
+    bad_refusal = plan_msgs.make_refused_view_request(views[0])
+    bad_refusal.goal.header.frame_id = 'map'
+    resp = ros_node.call_service(refused_cli, bad_refusal, ANSWER_S)
+    assert resp.plan.header.frame_id.startswith('refused:')
+    assert proc.wait_for_log('dropped a malformed view', DISCOVERY_S)
+
     # 2. a malformed map: one warning, dropped, the node keeps answering
     bad = PointCloud2()
     bad.header.frame_id = names.WORLD_FRAME
