@@ -19,6 +19,24 @@ octree_mapper:
   ros__parameters:
     resolution_m: 0.01     # start-up (and resolution_rule: fixed) resolution; the seed rule changes it per episode
 
+view_planner:
+  ros__parameters:
+    # AVPLUG step 8 (core/view_planner.py, core/graspability.py): once target points are seen, also score each
+    # view by G, the expected graspable target area from it (normals within the grasp planner's psi of the optical
+    # axis, a sealing 15 mm ring, a free line of sight; plus the registered model's unseen surface):
+    # score = alpha * (Delta I + graspability_weight * G) - (1 - alpha) * L / (pi r). Off: steps 1-7 exactly.
+    graspability_gain: false
+    graspability_weight: 2.0          # lambda: a view with G = 1 is worth two whole unknown fractions
+    graspability_unknown_prior: 0.5   # P(free) of unknown voxels within the gripper length of a contact
+    graspability_model_weight: 1.0    # confidence of the registered model's unseen surface (x inlier fraction;
+                                      # halved when surface-ambiguous); 0: observed surface only, no registration
+    graspability_reference_cups: 3.0  # A_ref = 3 cup areas (capped at the model's best single-view area): G
+                                      # saturates there, then travel decides between views
+    graspability_elements: 600        # surface elements over the whole model (sets their spacing)
+    num_grasp_views: 24               # elements the grasp views are aimed at along their normals, 7 directions each
+    grasp_view_tilt_deg: 10.0         # tilt of 6 of those directions from the normal (below psi = 15 deg)
+    max_graspability_rays: 20000      # (view, element) pairs cast for G per plan
+
 arm_executive:
   ros__parameters:
     max_steps: 212              # H (seed §4)

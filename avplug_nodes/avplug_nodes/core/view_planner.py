@@ -35,7 +35,7 @@ One ``plan`` call, on the occupancy map M of the current episode (states -1 unkn
    terms lie in [0, 1]. Default alpha = 0.8: a view half a sphere away must offer 0.25 more unknown fraction than a
    view at the current position, so gain dominates (the seed's AVPLUG travels 2-3x further than GridSearch) while
    near-equal gains — the seed's stated reason for the term — are resolved towards the nearer view. Only views with
-   Delta I > 0 are ranked (alpha -> 0 then picks the nearest *useful* view).
+   Delta I > 0 are ranked (alpha -> 0 then picks the nearest *useful* view; step 8 adds G and the views with G > 0).
 5. **Recovery**: no candidate with positive gain (or no U / no clear ray) -> ``ViewPlan('zero_gain')``; the caller
    resets the map and plans again (seed §4 "Recovery Mode"); the caller enforces H.
 6. **Target views and no revisits (addition to the seed, for its Fig. 4.3 failure mode)**. The seed's steps 1-5
@@ -60,6 +60,35 @@ One ``plan`` call, on the occupancy map M of the current episode (states -1 unkn
    ``target_views=False, min_revisit_angle_deg=0`` is the seed's plain behaviour.
 7. Resolution is the episode's map choice: ``avplug_nodes.core.episode.choose_resolution`` (seed §4: 1 cm fully
    occluded, 3 cm otherwise).
+8. **Graspability gain (ours, switchable: ``graspability_gain``, default off; issue 14)**. Once the target is seen,
+   Delta I still only counts unknown space: nothing asks from where the visible target would be graspable (the
+   seed's Fig. 4.3: it misses graspable vectors by centimetres and moves away to see more). With the gain, whenever
+   target points are known (the frame's or the remembered ones; the planner also keeps them 3 mm-deduplicated with
+   each point's camera, ``_remember_fine``), every candidate gets G(v) in [0, 1], the expected graspable target
+   area from v (``avplug_nodes.core.graspability``, whose docstring has the details):
+   * surface elements: the observed target surface (local normal + the cup ring's planarity and coverage, the grasp
+     planner's own tests and thresholds: ``SuctionGraspParams`` psi = 15 deg, 15 mm cup, q >= 0.75) and the known
+     mesh's unseen surface, placed by registering the mesh to the points (``core.target_registration``, stable
+     poses x yaws; redone only when new points do not fit the last pose), weighted by the registration's inlier
+     fraction x ``graspability_model_weight`` (halved when ``surface_ambiguous``);
+   * element j counts for v when its normal is within psi of v's optical axis, it lies in v's FOV cone and its line
+     of sight to p is not blocked (one raycast for all pairs; unknown voxels within the gripper's length of the
+     contact count with ``graspability_unknown_prior``);
+   * G = A_exp / max(A_pot, A_ref): the expected area over the unblocked potential area, or over A_ref (3 cup areas,
+     capped at the model's best single-view graspable area) when that is smaller: G = 1 means "a certainly free
+     patch of at least A_ref that the grasp planner would accept".
+   The objective becomes score = alpha * (Delta I + lambda G) - (1 - alpha) * L / (pi r), lambda =
+   ``graspability_weight`` = 2: Delta I near a seen target is often 1 (the plan bench's best gains), so a
+   certainly graspable view (G = 1) must beat any exploring view; with lambda = 2 it does by alpha * 1 = 0.8, four
+   times the largest travel difference (1 - alpha = 0.2), while a view whose graspable surface is only expected
+   behind unknown space (G = prior = 0.5) ties with a whole unknown fraction; among views that all offer enough
+   surface (G = 1 saturates) the travel term picks the nearest. Views with G > 0 are ranked even with Delta I = 0
+   (ties: Delta I, then G). Candidates also include **grasp views** (``num_grasp_views`` elements spread by
+   farthest-point order, each along its normal and 6 directions ``grasp_view_tilt_deg`` from it; p on V within its
+   theta / phi limits, c on the worksurface, the axis through the element; their Delta I is not computed: 0); the
+   revisit and refused-view rules apply to them as to all. Fully occluded (no target points): G is never computed
+   and the plan is exactly steps 1-7's; with the gain off, likewise for every case
+   (``test/planner/test_planner_graspability_gain.py`` holds plans recorded before the gain existed).
 
 Frames: world (z up, worksurface z = 0), metres. The map is duck-typed (``avplug_nodes.core.occupancy_map``
 interface: ``support_plane_slice()``, ``raycast(origins, directions, max_lengths)``). No ROS imports.
@@ -75,8 +104,10 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
+from avplug_nodes.core import graspability as grasp_gain
 from avplug_nodes.core.params import check_fields, param
 from avplug_nodes.core.sphere import REFUSED_VIEW_ANGLE_DEG, View, ViewSphere, VisitedViews
+from avplug_nodes.core.suction_grasp import SuctionGraspParams
 from avplug_nodes.core.target_footprints import Footprint, compute_footprints, footprint_kernel
 from avplug_nodes.core.types import ViewPlan
 
@@ -115,6 +146,27 @@ class AvplugParams:
     num_target_view_points: int = param(16, 'target points the target views are aimed at', low=1)
     min_revisit_angle_deg: float = param(8.0, 'no candidate this close (position and axis) to a visited view; 0: off '
                                               '(deg)', low=0.0, high=180.0, high_open=True)
+    # step 8: the graspability gain (off by default: steps 1-7 exactly)
+    graspability_gain: bool = param(False, 'step 8: add the expected graspable target area G of each view to the '
+                                           'objective, and views aimed along the target surface normals')
+    graspability_weight: float = param(2.0, 'lambda: objective weight of G in alpha * (Delta I + lambda G) (step 8)',
+                                       low=0.0)
+    graspability_unknown_prior: float = param(0.5, 'probability that unknown voxels within the gripper length of a '
+                                                   'contact are free (step 8)', low=0.0, high=1.0)
+    graspability_model_weight: float = param(1.0, "confidence of the registered model's unseen surface (times the "
+                                                  "registration's inlier fraction, halved when surface-ambiguous); "
+                                                  "0: the observed surface only, no registration", low=0.0, high=1.0)
+    graspability_reference_cups: float = param(3.0, "A_ref in cup areas (pi r^2): G measures the expected area "
+                                                    "against it, capped at the model's best single-view graspable "
+                                                    "area (step 8)", low=0.0, low_open=True)
+    graspability_elements: int = param(600, 'surface elements over the whole model: element spacing '
+                                            'sqrt(model area / this) (step 8)', low=1)
+    num_grasp_views: int = param(24, 'target surface elements the grasp views are aimed at, 7 directions each '
+                                     '(step 8; 0: none)', low=0)
+    grasp_view_tilt_deg: float = param(10.0, "tilt of a grasp view's 6 extra directions from the element normal "
+                                             "(deg; below the grasp planner's psi)", low=0.0, high=90.0)
+    max_graspability_rays: int = param(20000, '(view, element) pairs cast for G per plan; an even subset when more '
+                                              '(step 8)', low=1)
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -180,10 +232,12 @@ class AvplugPlanner:
 
     uses_map = True
 
-    def __init__(self, sphere: ViewSphere, target_mesh: trimesh.Trimesh, params: AvplugParams = AvplugParams()):
+    def __init__(self, sphere: ViewSphere, target_mesh: trimesh.Trimesh, params: AvplugParams = AvplugParams(),
+                 grasp_params: SuctionGraspParams = SuctionGraspParams()):
         validate_params(params)
         self.sphere = sphere
         self.params = params
+        self.grasp_params = grasp_params  # step 8: the grasp planner's psi, cup and planarity threshold
         self.footprints: list[Footprint] = compute_footprints(
             target_mesh, params.num_rotations, params.max_stable_poses, params.min_pose_probability)
         self._kernels: dict[float, list[tuple[np.ndarray, tuple[int, int]]]] = {}  # per resolution, on first use
@@ -194,6 +248,12 @@ class AvplugPlanner:
         self._planning_points = np.zeros((0, 3))  # the target points the last candidate_locations used
         self._visited = VisitedViews(params.min_revisit_angle_deg)  # since the last recovery
         self._refused = VisitedViews(max(params.min_revisit_angle_deg, REFUSED_VIEW_ANGLE_DEG))  # whole episode
+        self.grasp_model: Optional[grasp_gain.GraspabilityModel] = None
+        if params.graspability_gain:  # step 8: the mesh's graspable surface (cached per mesh) and its registrar
+            self.grasp_model = grasp_gain.graspability_model(target_mesh, params.graspability_elements, grasp_params)
+            if params.graspability_model_weight > 0.0:
+                grasp_gain.gain_registrar(self.grasp_model)
+        self._clear_grasp_memory()
 
     # ----------------------------------------------------------------------------------------------------- state
     def reset(self, initial_view: View) -> None:
@@ -204,6 +264,7 @@ class AvplugPlanner:
         self._visited.clear()
         self._visited.add(initial_view)
         self._refused.clear()
+        self._clear_grasp_memory()
 
     def note_refused(self, view: View) -> None:
         """The arm could not reach ``view``: never offer it (or a view this close to it) again this episode."""
@@ -230,6 +291,98 @@ class AvplugPlanner:
             self._seen_target_points = merged
             return pts
         return self._seen_target_points
+
+    # ------------------------------------------------------------------------------------------- step 8 state
+    def _clear_grasp_memory(self) -> None:
+        self._fine_points = np.zeros((0, 3))  # observed target points, FINE_SPACING_M-deduplicated
+        self._fine_cams = np.zeros((0, 3))  # the camera position of each (NaN: unknown)
+        self._fine_keys = np.zeros(0, dtype=np.int64)
+        self._fine_version = 0
+        self._registration = None
+        self._elements_cache: Optional[tuple] = None  # (version, plane z, resolution, elements, info)
+
+    def _remember_fine(self, pts: np.ndarray, current_view: Optional[View]) -> np.ndarray:
+        """Step 8: merge the frame's target points into the fine memory (or replace it without
+        ``remember_target_points``); returns the frame's points that were new."""
+        if len(pts) == 0:
+            if not self.params.remember_target_points and len(self._fine_points):
+                self._fine_points, self._fine_cams = np.zeros((0, 3)), np.zeros((0, 3))
+                self._fine_keys = np.zeros(0, dtype=np.int64)
+                self._fine_version += 1
+            return pts
+        pts = pts[:: int(np.ceil(len(pts) / grasp_gain.MAX_FINE_POINTS))]
+        keys, first = np.unique(grasp_gain._cell_keys(pts, grasp_gain.FINE_SPACING_M), return_index=True)
+        cam = np.full(3, np.nan) if current_view is None else current_view.p
+        if self.params.remember_target_points:
+            new = ~np.isin(keys, self._fine_keys, assume_unique=True)
+            if not new.any():
+                return pts[:0]
+            sel = np.sort(first[new])
+            self._fine_points = np.concatenate([self._fine_points, pts[sel]])
+            self._fine_cams = np.concatenate([self._fine_cams, np.broadcast_to(cam, (len(sel), 3))])
+            if len(self._fine_points) > grasp_gain.MAX_FINE_POINTS:
+                step = int(np.ceil(len(self._fine_points) / grasp_gain.MAX_FINE_POINTS))
+                self._fine_points, self._fine_cams = self._fine_points[::step], self._fine_cams[::step]
+            self._fine_keys = np.unique(grasp_gain._cell_keys(self._fine_points, grasp_gain.FINE_SPACING_M))
+            self._fine_version += 1
+            return pts[sel]
+        sel = np.sort(first)
+        self._fine_points, self._fine_cams = pts[sel], np.broadcast_to(cam, (len(sel), 3)).copy()
+        self._fine_keys = keys
+        self._fine_version += 1
+        return self._fine_points
+
+    def surface_elements(self, sl, new_points: np.ndarray) -> tuple[grasp_gain.SurfaceElements, dict]:
+        """Step 8: the target's graspable surface elements (observed, plus the registered model's unseen part) and
+        scalars for ``info``; recomputed only when the fine memory changed. The registration is kept while the
+        new points fit it (``graspability.registration_fits``), else redone on all kept points."""
+        p, model = self.params, self.grasp_model
+        key = (self._fine_version, float(sl.z_m), float(sl.resolution_m))
+        if self._elements_cache is not None and self._elements_cache[0] == key:
+            return self._elements_cache[1], {**self._elements_cache[2], 'registered': False}
+        cloud = self._fine_points
+        tree = cKDTree(cloud) if len(cloud) else None
+        obs = (grasp_gain.observed_elements(cloud, self._fine_cams, tree, model.element_spacing_m, self.grasp_params)
+               if tree is not None else grasp_gain.SurfaceElements.empty())
+        info = {'graspability_observed_elements': len(obs), 'graspability_model_elements': 0,
+                'registration_inlier_fraction': None, 'registration_confidence': 0.0, 'registered': False}
+        parts = [obs]
+        if p.graspability_model_weight > 0.0 and len(cloud) >= grasp_gain.MIN_REGISTRATION_POINTS:
+            reg = self._registration
+            if reg is None or not grasp_gain.registration_fits(model, reg, new_points):
+                try:
+                    reg = grasp_gain.register(model, cloud)
+                except ValueError:
+                    reg = None
+                info['registered'] = True
+            self._registration = reg
+            if reg is not None:
+                conf = p.graspability_model_weight * reg.inlier_fraction * (0.5 if reg.surface_ambiguous else 1.0)
+                unseen = grasp_gain.unseen_model_elements(model, reg, tree, conf, float(sl.z_m)
+                                                          + self.grasp_params.cup_diameter_m / 2.0)
+                parts.append(unseen)
+                info.update(graspability_model_elements=len(unseen),
+                            registration_inlier_fraction=float(reg.inlier_fraction), registration_confidence=conf)
+        elements = grasp_gain.SurfaceElements.concatenate(parts)
+        self._elements_cache = (key, elements, info)
+        return elements, info
+
+    def reference_area_m2(self) -> float:
+        """A_ref (step 8): ``graspability_reference_cups`` cup areas, capped at the model's best single-view
+        graspable area."""
+        r = self.grasp_params.cup_diameter_m / 2.0
+        a = self.params.graspability_reference_cups * np.pi * r * r
+        best = self.grasp_model.best_view_area_m2 if self.grasp_model is not None else 0.0
+        return min(a, best) if best > 0.0 else a
+
+    def graspability(self, occ_map, sl, positions: np.ndarray, look_at: np.ndarray,
+                     elements: grasp_gain.SurfaceElements) -> grasp_gain.GraspabilityResult:
+        """G of each view (p, c) over the elements (step 8, ``graspability.graspability``)."""
+        p, gp = self.params, self.grasp_params
+        return grasp_gain.graspability(occ_map, positions, look_at, elements, gp.max_normal_angle_deg,
+                                       p.fov_cone_half_angle_deg, p.graspability_unknown_prior,
+                                       self.reference_area_m2(), 1.75 * float(sl.resolution_m),
+                                       gp.gripper_length_m, p.max_graspability_rays)
 
     def _kernels_for(self, resolution_m: float) -> list[tuple[np.ndarray, tuple[int, int]]]:
         key = round(float(resolution_m), 9)
@@ -429,6 +582,36 @@ class AvplugPlanner:
         L = self.sphere.geodesic(current_view.p[None, :], positions) / (np.pi * self.sphere.radius_m)
         return a * gains - (1.0 - a) * L
 
+    # --------------------------------------------------------------------------------------------------- step 8
+    def _graspability_step(self, occ_map, sl, target_points_world, current_view, tpts, P, C, gains, is_target,
+                           info):
+        """Step 8: remember the frame's points finely, build the surface elements, add the grasp views (Delta I
+        0: they are there for G) and compute G for every candidate. Returns (G, P, C, gains, is_target, is_grasp)."""
+        p = self.params
+        fp = np.asarray(target_points_world, dtype=np.float64).reshape(-1, 3)
+        fp = fp[np.all(np.isfinite(fp), axis=1)]
+        new_pts = self._remember_fine(fp, current_view)
+        is_grasp = np.zeros(len(P), dtype=bool)
+        info['num_grasp_views'] = 0
+        info['graspability_rays'] = 0
+        if not len(tpts) or not len(self._fine_points):
+            return np.zeros(len(P)), P, C, gains, is_target, is_grasp
+        elements, ginfo = self.surface_elements(sl, new_pts)
+        info.update(ginfo)
+        if not len(elements):
+            return np.zeros(len(P)), P, C, gains, is_target, is_grasp
+        Pg, Cg, _ = grasp_gain.grasp_view_candidates(self.sphere, elements, p.num_grasp_views,
+                                                     p.grasp_view_tilt_deg, float(sl.z_m))
+        info['num_grasp_views'] = int(len(Pg))
+        ng = len(Pg)
+        P, C = np.concatenate([P, Pg]), np.concatenate([C, Cg])
+        gains = np.concatenate([gains, np.zeros(ng)])
+        is_target = np.concatenate([is_target, np.ones(ng, dtype=bool)])
+        is_grasp = np.concatenate([is_grasp, np.ones(ng, dtype=bool)])
+        res = self.graspability(occ_map, sl, P, C, elements)
+        info['graspability_rays'] = res.num_rays
+        return res.gain, P, C, gains, is_target, is_grasp
+
     # ------------------------------------------------------------------------------------------------------ plan
     def plan(self, occ_map, target_points_world: np.ndarray, current_view: Optional[View],
              rng: np.random.Generator) -> ViewPlan:
@@ -463,16 +646,33 @@ class AvplugPlanner:
             gains = np.concatenate([gains, gt])
             is_target = np.concatenate([is_target, np.ones(len(Pt), dtype=bool)])
             t['target_views'] = time.perf_counter()
+        G = np.zeros(len(P))
+        if p.graspability_gain:  # step 8
+            G, P, C, gains, is_target, is_grasp = self._graspability_step(occ_map, sl, target_points_world,
+                                                                          current_view, tpts, P, C, gains,
+                                                                          is_target, info)
+            t['graspability'] = time.perf_counter()
         self._visited.add(current_view)
         fresh = ~self.visited_mask(P, C)
         info['num_revisits_dropped'] = int((~fresh).sum())
-        scores = self.objective(gains, P, current_view)
-        useful = np.nonzero(fresh & (gains > 0.0))[0]
+        if p.graspability_gain:
+            scores = self.objective(gains + p.graspability_weight * G, P, current_view)
+            useful = np.nonzero(fresh & ((gains > 0.0) | (G > 0.0)))[0]
+        else:
+            scores = self.objective(gains, P, current_view)
+            useful = np.nonzero(fresh & (gains > 0.0))[0]
         info['target_views_zero_gain'] = False
         if len(useful) == 0 and (fresh & is_target).any():
             useful = np.nonzero(fresh & is_target)[0]  # step 6: a new direction onto the target instead of a reset
             info['target_views_zero_gain'] = True
-        order = useful[np.lexsort((-gains[useful], -scores[useful]))][: p.max_ranked_views]
+        if p.graspability_gain:
+            order = useful[np.lexsort((-gains[useful], -G[useful], -scores[useful]))][: p.max_ranked_views]
+            info['candidate_graspability'] = G
+            info['candidate_is_grasp_view'] = is_grasp
+            info['ranked_graspability'] = G[order]
+            info['chosen_graspability'] = float(G[order[0]]) if len(order) else 0.0
+        else:
+            order = useful[np.lexsort((-gains[useful], -scores[useful]))][: p.max_ranked_views]
         t['rank'] = time.perf_counter()
         timings, prev = {}, t_start
         for name, stamp in t.items():

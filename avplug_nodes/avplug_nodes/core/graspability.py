@@ -1,0 +1,508 @@
+"""The graspability gain G(v) of AVPLUG (``view_planner`` step 8): the expected graspable target area that a
+candidate view v = (p, c) offers the suction grasp planner (``core.suction_grasp``). ROS-free, numpy + scipy.
+
+Surface elements: small patches of the target's surface, each with a position x, an outward unit normal n, the area
+a (m^2) on which the suction cup's ring would seal (0 elsewhere) and a confidence w in [0, 1]:
+
+* **observed**: the target points seen so far (the planner keeps them ``FINE_SPACING_M``-voxel-deduplicated, each
+  with the position of the camera that saw it), grouped into cells of the element spacing s
+  (``GraspabilityModel.element_spacing_m`` = sqrt(model area / the planner's ``graspability_elements``)).
+  At each cell's first point, the grasp planner's two tests (``local_planarity``): the normal, a PCA of the points
+  within its ``normal_radius_m`` (oriented towards the point's camera), and the ring: the plane fitted to the points
+  in the annulus [r / 2, r] around the point, r the cup radius (``cup_diameter_m`` / 2 of ``SuctionGraspParams``:
+  Dex-Net 3.0's 15 mm cup). The ring seals where its points surround the point (no angular gap above 120 deg: not
+  across the silhouette), its plane is within psi of the normal, and the grasp planner's own quality
+  q = clip(1 - e / ``planarity_scale_m``, 0, 1) of the ring points' RMS distance e from that plane reaches its
+  ``quality_threshold`` (a ring across a box's edge bends: e is large; a ring on a sphere is planar). Its area
+  a = (points in the cell) x pi r^2 / (points within r) (the local point density); w = 1.
+* **model** (``GraspabilityModel``, once per mesh): the known mesh sampled every ``MODEL_SAMPLE_SPACING_M`` (the
+  registration's stratified sampler), each sample's seal from the same two tests on the samples, its normal
+  agreeing with the face normal within psi; samples grouped into cells of s per normal class (so a cell at a
+  box's edge splits by face); a = planar samples x their area. Placed by the registration of the mesh to the visible
+  points (``core.target_registration``: stable poses x yaws, planar ICP); only the **unseen** part counts (elements
+  farther than s / 2 from every observed point, and at least r above the support plane, where the ring would hit
+  the table), with w = ``model_weight`` x the registration's inlier fraction, halved when the registration is
+  ``surface_ambiguous`` (equally good fits put the hidden surface in different places).
+
+Per (view, element) pair (``graspability``), element j counts for view v when
+1. its normal lies within psi (the grasp planner's ``max_normal_angle_deg``, 15 deg) of the view's approach, the
+   optical axis -d = unit(c - p): the grasp planner accepts a contact only when its normal and its ring's plane
+   normal are within psi of the optical axis (camera and cup are aligned);
+2. it lies inside the FOV cone (``fov_half_angle_deg`` around the axis): the camera must see the contact;
+3. the straight line from it to the camera is not blocked in the map: ONE vectorized ``raycast`` for every pair,
+   from ``offset_m`` out of the element's own voxel to p. Blocked by an occupied voxel: f = 0; else, when an unknown
+   voxel lies within ``approach_check_m`` of the element (the gripper's length: the volume the tool occupies at
+   contact), f = ``unknown_prior`` (the probability that unknown space there is free; farther unknown voxels, e.g.
+   never-seen air near V, do not count); else f = 1.
+
+G(v) = A_exp / max(A_pot, A_ref) in [0, 1], with A_exp = sum_j a_j w_j f_vj (the expected graspable area) and A_pot
+= sum_j a_j over the counted, unblocked pairs. A_ref = min(A*, n x pi r^2), n the planner's
+``graspability_reference_cups`` (3), A* the model's largest graspable area from one approach direction
+(``GraspabilityModel.best_view_area_m2``): below A_ref, G grows with the area (the bulb stand-in's best cap within
+psi is only ~5 cm^2, so it is measured against that); above it, only the certainty A_exp / A_pot counts — a view
+that offers enough surface is as good as one that offers more, and the travel term decides between them (the grasp
+planner needs one patch, not a large one). Hence: one unknown-approach element ->
+G = prior x G(free); an element 30 deg off the axis or behind an occupied voxel -> 0.
+
+Candidate views aimed at elements along their normals (``grasp_view_candidates``): anchors spread over the elements
+(farthest-point order from the largest w a), per anchor the direction u = n and six directions tilted
+``tilt_deg`` (< psi) from it, one of them towards +z (a vertical face is reached by an axis that descends onto the
+worksurface); p where the ray x + t u meets V, c where the line p -> x meets the support plane; kept when p lies in
+V's theta / phi limits above x and c on the worksurface. Such a view's optical axis passes through the anchor with
+its normal within ``tilt_deg`` of the axis: exactly what the grasp planner needs.
+
+Units: metres, m^2, degrees. Frames: world (z up, worksurface z = 0); the mesh in its object frame.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+import trimesh
+from scipy.spatial import cKDTree
+
+from avplug_nodes.core.mesh_cache import BoundedCache, mesh_digest
+from avplug_nodes.core.stable_poses import stable_poses
+from avplug_nodes.core.suction_grasp import SuctionGraspParams
+from avplug_nodes.core.target_registration import (RegistrationParams, TargetRegistrar, TargetRegistration,
+                                                   _sample_surface, registrar_for)
+
+FINE_SPACING_M = 0.003  # observed target points kept (voxel-deduplicated) for the local planarity
+MAX_FINE_POINTS = 20000  # at most this many (strided when more)
+MODEL_SAMPLE_SPACING_M = 0.003  # dense model samples for the model's planarity (count clipped below)
+MODEL_SAMPLES = (2000, 20000)
+MAX_NEIGHBOURS = 40  # neighbours of the PCA (a 7.5 mm disc holds ~20 points at 3 mm, up to ~35 on a tilted plane)
+RING_INNER = 0.5  # the ring annulus: points from this fraction of the cup radius to the radius
+RING_MAX_GAP_DEG = 120.0  # the ring's points must surround the contact: no larger angular gap between them
+MIN_RING_POINTS = 6
+MIN_REGISTRATION_POINTS = 30
+FIT_INLIER_FRACTION = 0.9  # new points that fit the last registration this well: no re-registration
+_CLASS_AXES = np.array([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0], [0, 0, 1.0], [0, 0, -1.0]])
+
+# the registration the gain uses: the registrar's own search with smaller budgets (8 yaws, fewer ICP points and
+# samples), over the stable poses tall enough for the points, at most ``REGISTRATION_POSES`` of them (``register``).
+# Measured on the sim targets (bulb, mug, cracker box, mustard bottle; one 640 x 480 view each, 4 poses): 10-40 ms
+# instead of 50-150 ms, posed surface within 0.5-1.6 mm of the truth (the mug with its handle hidden: ambiguous, as
+# with the full search)
+REGISTRATION_POSES = 4  # most probable distinct 'up' directions among the tall-enough stable poses
+GAIN_REGISTRATION = RegistrationParams(num_yaws=8, screen_points=48, screen_budget=2000,
+                                       screen_iterations=4, screen_keep=6, coarse_points=128, coarse_iterations=3,
+                                       refine_top_k=2, max_points=300, refine_iterations=3, polish_points=200,
+                                       polish_iterations=1, sample_spacing_m=0.004, min_samples=800,
+                                       max_samples=6000)
+REGISTRATION_POINTS = 1500  # observed points given to the registration (strided)
+
+
+@dataclass(frozen=True)
+class SurfaceElements:
+    """Target surface elements (world frame): points (M, 3), unit outward normals (M, 3), graspable area_m2 (M,)
+    (> 0), confidence (M,) in [0, 1], observed (M,) bool (False: the registered model's unseen surface)."""
+
+    points: np.ndarray
+    normals: np.ndarray
+    area_m2: np.ndarray
+    confidence: np.ndarray
+    observed: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.points.shape[0])
+
+    @staticmethod
+    def empty() -> 'SurfaceElements':
+        z3 = np.zeros((0, 3))
+        return SurfaceElements(z3, z3.copy(), np.zeros(0), np.zeros(0), np.zeros(0, dtype=bool))
+
+    @staticmethod
+    def concatenate(parts: list) -> 'SurfaceElements':
+        parts = [e for e in parts if len(e)]
+        if not parts:
+            return SurfaceElements.empty()
+        return SurfaceElements(*(np.concatenate([getattr(e, f) for e in parts])
+                                 for f in ('points', 'normals', 'area_m2', 'confidence', 'observed')))
+
+
+@dataclass(frozen=True)
+class GraspabilityResult:
+    """Per view: gain (N,) = G in [0, 1]; expected_area_m2 (N,) = A_exp; potential_area_m2 (N,) = A_pot;
+    num_rays: the raycast's size (distinct camera position x element pairs)."""
+
+    gain: np.ndarray
+    expected_area_m2: np.ndarray
+    potential_area_m2: np.ndarray
+    num_rays: int
+
+
+def ring_quality(rms_m: np.ndarray, planarity_scale_m: float) -> np.ndarray:
+    """The grasp planner's seal quality q = clip(1 - e / scale, 0, 1) (``core.suction_grasp`` step 3)."""
+    return np.clip(1.0 - np.asarray(rms_m, dtype=np.float64) / float(planarity_scale_m), 0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class LocalPlanarity:
+    """Per centre (M,): normal (M, 3) unit, unoriented, from the points within the normal radius (the grasp
+    planner's pixel normal); ring_normal (M, 3) and ring_rms_m (M,) of the plane fitted to the points in the ring
+    annulus [``RING_INNER`` r, r] (the cup's seal); surrounded (M,) bool: at least ``MIN_RING_POINTS`` ring points,
+    no angular gap between them (around the centre, in the normal's tangent plane) above ``RING_MAX_GAP_DEG`` (the
+    ring lies on the surface all round: not across the silhouette); count (M,): the points within r."""
+
+    normal: np.ndarray
+    ring_normal: np.ndarray
+    ring_rms_m: np.ndarray
+    surrounded: np.ndarray
+    count: np.ndarray
+
+    def seals(self, grasp: SuctionGraspParams) -> np.ndarray:
+        """(M,) bool: the grasp planner would accept the ring here: surrounded, q = ``ring_quality`` >= its
+        threshold, and the ring's plane within psi of the normal."""
+        cos_psi = np.cos(np.radians(grasp.max_normal_angle_deg))
+        agree = np.abs((self.normal * self.ring_normal).sum(axis=1)) >= cos_psi
+        return (self.surrounded & agree
+                & (ring_quality(self.ring_rms_m, grasp.planarity_scale_m) >= grasp.quality_threshold))
+
+
+def _pca(X: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Weighted PCA of (M, K, 3) points with (M, K) 0/1 weights: (unit normals (M, 3), RMS distance from the
+    plane (M,)). The 3 x 3 covariances are summed component-wise (no per-point outer products)."""
+    n = np.maximum(w.sum(axis=1), 1.0)
+    x, y, z = X[..., 0], X[..., 1], X[..., 2]
+    mx, my, mz = (w * x).sum(axis=1) / n, (w * y).sum(axis=1) / n, (w * z).sum(axis=1) / n
+    dx, dy, dz = (x - mx[:, None]) * w, (y - my[:, None]) * w, (z - mz[:, None]) * w
+    cov = np.empty((X.shape[0], 3, 3))
+    cov[:, 0, 0] = (dx * dx).sum(axis=1)
+    cov[:, 1, 1] = (dy * dy).sum(axis=1)
+    cov[:, 2, 2] = (dz * dz).sum(axis=1)
+    cov[:, 0, 1] = cov[:, 1, 0] = (dx * dy).sum(axis=1)
+    cov[:, 0, 2] = cov[:, 2, 0] = (dx * dz).sum(axis=1)
+    cov[:, 1, 2] = cov[:, 2, 1] = (dy * dz).sum(axis=1)
+    evals, evecs = np.linalg.eigh(cov / n[:, None, None])
+    return evecs[:, :, 0], np.sqrt(np.maximum(evals[:, 0], 0.0))
+
+
+def local_planarity(cloud: np.ndarray, tree: cKDTree, centres: np.ndarray, radius_m: float,
+                    normal_radius_m: float, cloud_normals: Optional[np.ndarray] = None,
+                    centre_normals: Optional[np.ndarray] = None) -> LocalPlanarity:
+    """The grasp planner's two local tests on a point cloud (vectorized over the centres): the normal from the points
+    within ``normal_radius_m`` and the plane of the ring of radius ``radius_m`` (``LocalPlanarity``). With
+    ``cloud_normals`` / ``centre_normals`` (a model's face normals) only the neighbours on the centre's side count
+    (n_i . n_c > 0: the far side of a thin wall, e.g. a mug's inner surface 5 mm away, is not under the ring)."""
+    c = np.asarray(centres, dtype=np.float64).reshape(-1, 3)
+    m = c.shape[0]
+    if m == 0 or len(cloud) == 0:
+        z3 = np.zeros((m, 3))
+        return LocalPlanarity(z3, z3.copy(), np.full(m, np.inf), np.zeros(m, dtype=bool), np.zeros(m))
+    k = int(min(MAX_NEIGHBOURS, len(cloud)))
+    d, idx = tree.query(c, k=k, distance_upper_bound=radius_m, workers=1)
+    d, idx = d.reshape(m, k), idx.reshape(m, k)
+    valid = np.isfinite(d)
+    safe = np.where(valid, idx, 0)
+    if cloud_normals is not None and centre_normals is not None:
+        cn, nc = np.asarray(cloud_normals)[safe], np.asarray(centre_normals)
+        valid &= (cn[..., 0] * nc[:, None, 0] + cn[..., 1] * nc[:, None, 1] + cn[..., 2] * nc[:, None, 2]) > 0.0
+    X = cloud[safe] - c[:, None, :]  # relative to the centre (better conditioned)
+    normal, _ = _pca(X, (valid & (d <= normal_radius_m)).astype(np.float64))
+    ring = valid & (d >= RING_INNER * radius_m)
+    ring_normal, ring_rms = _pca(X, ring.astype(np.float64))
+    # the ring points' angles around the centre, in the normal's tangent plane
+    ref = np.where(np.abs(normal[:, 0:1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    e1 = ref - (ref * normal).sum(axis=1, keepdims=True) * normal
+    e1 /= np.sqrt((e1 * e1).sum(axis=1, keepdims=True))
+    e2 = np.cross(normal, e1)
+    u1 = X[..., 0] * e1[:, None, 0] + X[..., 1] * e1[:, None, 1] + X[..., 2] * e1[:, None, 2]
+    u2 = X[..., 0] * e2[:, None, 0] + X[..., 1] * e2[:, None, 1] + X[..., 2] * e2[:, None, 2]
+    # the largest angular gap between consecutive ring points (the wrap-around included)
+    ang = np.sort(np.where(ring, np.arctan2(u2, u1), np.inf), axis=1)
+    n_ring = ring.sum(axis=1)
+    with np.errstate(invalid='ignore'):  # inf - inf past the last ring point; no ring point at all
+        gaps = np.diff(ang, axis=1)
+        gaps[~np.isfinite(gaps)] = 0.0
+        last = np.take_along_axis(ang, np.maximum(n_ring - 1, 0)[:, None], axis=1)[:, 0]
+        wrap = np.where(n_ring > 0, ang[:, 0] + 2.0 * np.pi - last, 2.0 * np.pi)
+    max_gap = np.maximum(gaps.max(axis=1, initial=0.0), wrap)
+    surrounded = (max_gap <= np.radians(RING_MAX_GAP_DEG)) & (n_ring >= MIN_RING_POINTS)
+    return LocalPlanarity(normal, ring_normal, ring_rms, surrounded, valid.sum(axis=1).astype(np.float64))
+
+
+def fibonacci_sphere(n: int) -> np.ndarray:
+    """n unit directions spread uniformly over the whole sphere."""
+    i = np.arange(n, dtype=np.float64)
+    z = 1.0 - (2.0 * i + 1.0) / n
+    r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+    az = np.pi * (3.0 - np.sqrt(5.0)) * i
+    return np.stack([r * np.cos(az), r * np.sin(az), z], axis=1)
+
+
+def _cell_keys(points: np.ndarray, spacing_m: float) -> np.ndarray:
+    """One int64 per ``spacing_m`` voxel of each point (cells within +-2^20 of the origin: +-3 km at 3 mm)."""
+    g = np.floor(np.asarray(points, dtype=np.float64) / spacing_m).astype(np.int64) + (1 << 20)
+    return (g[:, 0] << 42) | (g[:, 1] << 21) | g[:, 2]
+
+
+@dataclass(frozen=True)
+class GraspabilityModel:
+    """The target mesh's graspable surface (object frame), built once per mesh (``graspability_model``).
+
+    points / normals / area_m2: the model's elements with graspable area (> 0); element_spacing_m: s;
+    best_view_area_m2: A*, the largest graspable area within psi of one approach direction (512 directions over the
+    sphere); samples / sample_tree: the dense samples (the fit check of a registration); resting_transforms /
+    resting_probabilities / resting_heights_m: the drop model's stable poses (``core.stable_poses``) and the height
+    of the object in each, for the registration.
+    """
+
+    points: np.ndarray
+    normals: np.ndarray
+    area_m2: np.ndarray
+    element_spacing_m: float
+    best_view_area_m2: float
+    samples: np.ndarray
+    sample_tree: cKDTree
+    resting_transforms: np.ndarray
+    resting_probabilities: np.ndarray
+    resting_heights_m: np.ndarray
+    mesh: trimesh.Trimesh
+
+
+def _normal_radius(grasp: SuctionGraspParams) -> float:
+    """The normal's neighbourhood: the grasp planner's ``normal_radius_m``, at least 1.5 x the point spacing."""
+    return max(float(grasp.normal_radius_m), 1.5 * max(FINE_SPACING_M, MODEL_SAMPLE_SPACING_M))
+
+
+def _build_model(mesh: trimesh.Trimesh, element_count: int, grasp: SuctionGraspParams) -> GraspabilityModel:
+    area = float(mesh.area)
+    count = int(np.clip(area / MODEL_SAMPLE_SPACING_M ** 2, *MODEL_SAMPLES))
+    pts, nrm = _sample_surface(mesh, count, seed=0)
+    tree = cKDTree(pts)
+    cos_psi = np.cos(np.radians(grasp.max_normal_angle_deg))
+    lp = local_planarity(pts, tree, pts, grasp.cup_diameter_m / 2.0, _normal_radius(grasp), nrm, nrm)
+    planar = lp.seals(grasp) & (np.abs((lp.normal * nrm).sum(axis=1)) >= cos_psi)
+    a_s = area / count
+    s = float(np.sqrt(area / max(int(element_count), 1)))
+    cls = np.argmax(nrm @ _CLASS_AXES.T, axis=1)
+    key = _cell_keys(pts, s) * 8 + cls
+    uniq, inv = np.unique(key, return_inverse=True)
+    inv = inv.reshape(-1)
+    e = len(uniq)
+    w = planar.astype(np.float64)
+    garea = np.bincount(inv, weights=w * a_s, minlength=e)
+    cnt = np.bincount(inv, weights=w, minlength=e)
+    nsum = np.stack([np.bincount(inv, weights=w * nrm[:, i], minlength=e) for i in range(3)], axis=1)
+    psum = np.stack([np.bincount(inv, weights=w * pts[:, i], minlength=e) for i in range(3)], axis=1)
+    keep = garea > 0
+    normals = nsum[keep] / np.maximum(np.linalg.norm(nsum[keep], axis=1, keepdims=True), 1e-12)
+    points = psum[keep] / cnt[keep][:, None]
+    dirs = fibonacci_sphere(512)
+    aligned = (nrm[planar] @ dirs.T) >= cos_psi
+    best = float(a_s * aligned.sum(axis=0).max()) if planar.any() else 0.0
+    poses = stable_poses(mesh)
+    Tp = np.asarray(poses.transforms, dtype=np.float64)
+    heights = (np.einsum('pj,mj->pm', Tp[:, 2, :3], pts) + Tp[:, 2, 3:4]).max(axis=1)
+    for arr in (points, normals, garea, pts):
+        arr.setflags(write=False)
+    return GraspabilityModel(points, normals, garea[keep], s, best, pts, tree, Tp, np.asarray(poses.probabilities),
+                             heights, mesh)
+
+
+_MODEL_CACHE: BoundedCache[GraspabilityModel] = BoundedCache(8)
+
+
+def graspability_model(mesh: trimesh.Trimesh, element_count: int, grasp: SuctionGraspParams = SuctionGraspParams()
+                       ) -> GraspabilityModel:
+    """The mesh's ``GraspabilityModel``, cached per (mesh geometry, element count, the grasp planner's cup, planarity
+    and psi) for the last 8 such keys (read-only: shared by every planner of the mesh)."""
+    key = (mesh_digest(mesh), int(element_count), float(grasp.cup_diameter_m), float(grasp.normal_radius_m),
+           float(grasp.planarity_scale_m), float(grasp.quality_threshold), float(grasp.max_normal_angle_deg))
+    return _MODEL_CACHE.get(key, lambda: _build_model(mesh, element_count, grasp))
+
+
+def gain_registrar(model: GraspabilityModel) -> TargetRegistrar:
+    """The registrar of the model's mesh with ``GAIN_REGISTRATION`` (cached per mesh: ``registrar_for``)."""
+    return registrar_for(model.mesh, GAIN_REGISTRATION)
+
+
+def registration_poses(model: GraspabilityModel, points_world: np.ndarray) -> np.ndarray:
+    """Indices of the stable poses to register over: those tall enough for the points (the registrar's own
+    height test: 99th-percentile point height minus its ``height_tolerance_m``), all the poses of the
+    ``REGISTRATION_POSES`` most probable distinct 'up' directions among them (a standing box is rare but tall: it
+    must not be cut by probability alone)."""
+    h = float(np.percentile(np.asarray(points_world)[:, 2], 99.0)) - GAIN_REGISTRATION.height_tolerance_m
+    tall = np.flatnonzero(model.resting_heights_m >= h)
+    if tall.size == 0:
+        tall = np.array([int(np.argmax(model.resting_heights_m))])
+    up = model.resting_transforms[:, 2, :3]
+    order = tall[np.argsort(-model.resting_probabilities[tall], kind='stable')]
+    groups: list[int] = []
+    keep = []
+    for i in order:
+        if not any(float(up[i] @ up[g]) >= np.cos(np.radians(1.0)) for g in groups):
+            if len(groups) >= REGISTRATION_POSES:
+                continue
+            groups.append(int(i))
+        keep.append(int(i))
+    return np.sort(np.asarray(keep, dtype=np.int64))
+
+
+def register(model: GraspabilityModel, points_world: np.ndarray) -> Optional[TargetRegistration]:
+    """The target's pose from its observed points (``REGISTRATION_POINTS`` of them, strided; no camera positions:
+    the cheaper matching) over ``registration_poses``, or None with fewer than ``MIN_REGISTRATION_POINTS`` points.
+    The registration's ``pose_index`` indexes ``model.resting_transforms``."""
+    q = np.asarray(points_world, dtype=np.float64).reshape(-1, 3)
+    if len(q) < MIN_REGISTRATION_POINTS:
+        return None
+    q = q[:: max(1, int(np.ceil(len(q) / REGISTRATION_POINTS)))]
+    idx = registration_poses(model, q)
+    reg = gain_registrar(model).register(q, model.resting_transforms[idx], model.resting_probabilities[idx])
+    return dataclasses.replace(reg, pose_index=int(idx[reg.pose_index]))
+
+
+def registration_fits(model: GraspabilityModel, registration: TargetRegistration, points_world: np.ndarray,
+                      tolerance_m: float = GAIN_REGISTRATION.inlier_distance_m) -> bool:
+    """Whether the points (<= 400, strided) fit the model posed by the registration as well as the points it was
+    registered on: a share within ``tolerance_m`` plus the sample spacing of at least ``FIT_INLIER_FRACTION``, or
+    of the registration's own inlier fraction minus 0.1 when that is lower (noisy points). Then the planner keeps
+    the registration."""
+    q = np.asarray(points_world, dtype=np.float64).reshape(-1, 3)
+    if len(q) == 0:
+        return True
+    q = q[:: max(1, len(q) // 400)]
+    T = registration.T_world_object
+    d, _ = model.sample_tree.query((q - T[:3, 3]) @ T[:3, :3], k=1, workers=1)
+    need = min(FIT_INLIER_FRACTION, float(registration.inlier_fraction) - 0.1)
+    return float(np.mean(d <= tolerance_m + MODEL_SAMPLE_SPACING_M)) >= need
+
+
+def observed_elements(cloud: np.ndarray, cameras: np.ndarray, tree: cKDTree, spacing_m: float,
+                      grasp: SuctionGraspParams = SuctionGraspParams()) -> SurfaceElements:
+    """The observed surface's graspable elements (module docstring): cloud (F, 3) the kept target points, cameras
+    (F, 3) the camera position of each (NaN rows: unknown; their normals then point away from the cloud's centroid),
+    tree: ``cKDTree(cloud)``, spacing_m: the element spacing s."""
+    cloud = np.asarray(cloud, dtype=np.float64).reshape(-1, 3)
+    if len(cloud) == 0:
+        return SurfaceElements.empty()
+    r = grasp.cup_diameter_m / 2.0
+    _, first, counts = np.unique(_cell_keys(cloud, spacing_m), return_index=True, return_counts=True)
+    x = cloud[first]
+    lp = local_planarity(cloud, tree, x, r, _normal_radius(grasp))
+    n = lp.normal
+    cams = np.asarray(cameras, dtype=np.float64).reshape(-1, 3)[first]
+    towards = np.where(np.isfinite(cams).all(axis=1)[:, None], cams - x, x - cloud.mean(axis=0))
+    n = n * np.where((n * towards).sum(axis=1) < 0.0, -1.0, 1.0)[:, None]
+    ok = lp.seals(grasp)
+    area = counts * (np.pi * r * r) / np.maximum(lp.count, 1.0)
+    m = int(ok.sum())
+    return SurfaceElements(x[ok], n[ok], area[ok], np.ones(m), np.ones(m, dtype=bool))
+
+
+def unseen_model_elements(model: GraspabilityModel, registration: TargetRegistration, cloud_tree: Optional[cKDTree],
+                          confidence: float, min_height_m: float) -> SurfaceElements:
+    """The registered model's elements farther than s / 2 from every observed point and at least ``min_height_m``
+    above the support plane, with the given confidence (module docstring)."""
+    if confidence <= 0.0 or len(model.points) == 0:
+        return SurfaceElements.empty()
+    T = registration.T_world_object
+    x = model.points @ T[:3, :3].T + T[:3, 3]
+    n = model.normals @ T[:3, :3].T
+    keep = x[:, 2] >= min_height_m
+    if cloud_tree is not None and cloud_tree.n > 0:
+        d, _ = cloud_tree.query(x, k=1, distance_upper_bound=0.5 * model.element_spacing_m, workers=1)
+        keep &= ~np.isfinite(d)
+    m = int(keep.sum())
+    return SurfaceElements(x[keep], n[keep], np.asarray(model.area_m2)[keep], np.full(m, float(confidence)),
+                           np.zeros(m, dtype=bool))
+
+
+def graspability(occ_map, positions: np.ndarray, look_at: np.ndarray, elements: SurfaceElements, psi_deg: float,
+                 fov_half_angle_deg: float, unknown_prior: float, reference_area_m2: float, offset_m: float,
+                 approach_check_m: float, max_rays: Optional[int] = None) -> GraspabilityResult:
+    """G of each view (p, c) over the elements (module docstring): pairs within psi and the FOV cone, one raycast for
+    all of them. ``max_rays``: at most this many pairs are cast (an even stride, each kept pair standing for the
+    dropped ones next to it); None: all."""
+    P = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    C = np.asarray(look_at, dtype=np.float64).reshape(-1, 3)
+    n_views = P.shape[0]
+    zeros = np.zeros(n_views)
+    if n_views == 0 or len(elements) == 0:
+        return GraspabilityResult(zeros, zeros.copy(), zeros.copy(), 0)
+    axis = C - P
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    nrm = elements.normals
+    # n . axis written out (a size-3 matmul goes to a threaded BLAS, which is slow on a loaded machine)
+    cos_axis = (axis[:, 0:1] * nrm[None, :, 0] + axis[:, 1:2] * nrm[None, :, 1] + axis[:, 2:3] * nrm[None, :, 2])
+    iv, ie = np.nonzero(cos_axis <= -np.cos(np.radians(psi_deg)))
+    if len(iv):
+        d = elements.points[ie] - P[iv]
+        dist = np.linalg.norm(d, axis=1)
+        along = (d * axis[iv]).sum(axis=1)
+        ok = (along >= np.cos(np.radians(fov_half_angle_deg)) * dist) & (dist > offset_m + 1e-6)
+        iv, ie, d, dist = iv[ok], ie[ok], d[ok], dist[ok]
+    if len(iv) == 0:
+        return GraspabilityResult(zeros, zeros.copy(), zeros.copy(), 0)
+    weight = np.ones(len(iv))
+    if max_rays is not None and len(iv) > max_rays:
+        pick = np.linspace(0, len(iv) - 1, int(max_rays)).astype(np.int64)
+        weight = np.full(len(pick), len(iv) / len(pick))
+        iv, ie, d, dist = iv[pick], ie[pick], d[pick], dist[pick]
+    # the line of sight depends on the camera position only, not on c: one ray per distinct (p, element) pair (the
+    # outward and target views share the patch points of V)
+    _, pos_id = np.unique(P, axis=0, return_inverse=True)
+    _, first, inv = np.unique(pos_id.reshape(-1)[iv] * len(elements) + ie, return_index=True, return_inverse=True)
+    u = -d[first] / dist[first, None]  # from the element towards the camera
+    res = occ_map.raycast(elements.points[ie[first]] + u * offset_m, u, dist[first] - offset_m)
+    hit = np.asarray(res.hit, dtype=bool)
+    unknown_near = np.asarray(res.first_unknown_distance_m) < max(approach_check_m - offset_m, 0.0)
+    hit, unknown_near = hit[inv.reshape(-1)], unknown_near[inv.reshape(-1)]
+    f = np.where(hit, 0.0, np.where(unknown_near, float(unknown_prior), 1.0))
+    a = elements.area_m2[ie] * weight
+    a_exp = np.bincount(iv, weights=a * elements.confidence[ie] * f, minlength=n_views)
+    a_pot = np.bincount(iv, weights=a * ~hit, minlength=n_views)
+    gain = a_exp / np.maximum(a_pot, max(float(reference_area_m2), 1e-12))
+    return GraspabilityResult(np.clip(gain, 0.0, 1.0), a_exp, a_pot, int(len(first)))
+
+
+def grasp_view_candidates(sphere, elements: SurfaceElements, num_anchors: int, tilt_deg: float,
+                          plane_z_m: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Views aimed at elements along their normals (module docstring): (positions N x 3 on V, look-at points N x 3
+    on the worksurface, anchor element index N)."""
+    empty = (np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, dtype=np.int64))
+    m = len(elements)
+    if m == 0 or num_anchors < 1:
+        return empty
+    X, Nrm = elements.points, elements.normals
+    # farthest-point order from the element of largest w a: anchors spread over every face
+    first = int(np.argmax(elements.area_m2 * elements.confidence))
+    anchors = [first]
+    dmin = np.linalg.norm(X - X[first], axis=1)
+    for _ in range(min(num_anchors, m) - 1):
+        nxt = int(np.argmax(dmin))
+        if dmin[nxt] <= 0.0:
+            break
+        anchors.append(nxt)
+        dmin = np.minimum(dmin, np.linalg.norm(X - X[nxt], axis=1))
+    A = np.asarray(anchors, dtype=np.int64)
+    x, n = X[A], Nrm[A]
+    up = np.array([0.0, 0.0, 1.0])
+    e1 = up[None, :] - n[:, 2:3] * n
+    flat = np.linalg.norm(e1, axis=1) < 1e-6  # a horizontal face: any tangent
+    e1[flat] = np.array([1.0, 0.0, 0.0]) - n[flat, 0:1] * n[flat]
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(n, e1)
+    t = np.radians(tilt_deg)
+    az = np.radians(np.arange(6) * 60.0)
+    tilted = (np.cos(t) * n[:, None, :] + np.sin(t) * (np.cos(az)[None, :, None] * e1[:, None, :]
+                                                        + np.sin(az)[None, :, None] * e2[:, None, :]))
+    U = np.concatenate([n[:, None, :], tilted], axis=1)  # K x 7 x 3
+    xx = np.broadcast_to(x[:, None, :], U.shape)
+    b = (xx * U).sum(axis=2)
+    disc = b * b - ((xx * xx).sum(axis=2) - sphere.radius_m ** 2)
+    s = -b + np.sqrt(np.maximum(disc, 0.0))
+    Pv = xx + U * s[..., None]
+    anchor = np.broadcast_to(A[:, None], U.shape[:2])
+    Pv, xx, anchor = Pv.reshape(-1, 3), xx.reshape(-1, 3), anchor.reshape(-1)
+    ok = (disc.reshape(-1) > 0) & (Pv[:, 2] > xx[:, 2] + 1e-3)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        k = (Pv[:, 2] - plane_z_m) / (Pv[:, 2] - xx[:, 2])
+        Cv = Pv + (xx - Pv) * k[:, None]
+    Cv[:, 2] = plane_z_m
+    ok &= np.isfinite(Cv).all(axis=1)
+    ok &= sphere.contains(Pv) & sphere.on_worksurface(Cv[:, :2])
+    return Pv[ok], Cv[ok], anchor[ok]
