@@ -5,6 +5,7 @@ from __future__ import annotations
 import statistics
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -189,3 +190,28 @@ def test_bench_rollouts_bad_arguments_exit_with_one_line(argv, needle, tmp_path)
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0], proc.stderr
     assert not (tmp_path / 'o' / 'results.json').exists()
+
+
+def test_bench_gain_off_records_tabulate_beside_the_gain(tmp_path, capsys):
+    """scripts/combine_gain_tables.py: the gain-off AVPLUG run becomes 'AVPLUG, gain off', after NBV and before
+    AVPLUG, with its paired p-value against AVPLUG with the gain."""
+    import importlib.util
+    import json
+
+    recs = [r for r in _synthetic_records(np.random.default_rng(3)) if r['scene'] == 'tabletop' and r['tier'] == 1]
+    off = [{**r, 'steps': r['steps'] + 5} for r in recs if r['policy'] == 'avplug']
+    for name, rows in (('on', recs), ('off', off)):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / 'results.json').write_text(json.dumps({'rollouts': rows}))
+    spec = importlib.util.spec_from_file_location('combine', Path(__file__).parents[2] / 'scripts'
+                                                  / 'combine_gain_tables.py')
+    combine = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(combine)
+    assert combine.main(['--gain-on', str(tmp_path / 'on'), '--gain-off', str(tmp_path / 'off'),
+                         '--out', str(tmp_path / 't.md')]) == 0
+    lines = [ln for ln in (tmp_path / 't.md').read_text().splitlines() if ln.startswith('| Tabletop | 1 |')]
+    policies = [ln.split('|')[3].strip() for ln in lines]
+    assert policies == ['GridSearch', 'Random', 'NBV', 'AVPLUG, gain off', 'AVPLUG']
+    rows = {r['policy']: r for r in summarize(recs + [{**r, 'policy': 'avplug_no_gain'} for r in off])}
+    assert rows['avplug_no_gain']['p_vs_avplug'] is not None and rows['avplug']['p_vs_avplug'] is None
+    assert combine.main(['--gain-on', str(tmp_path / 'missing'), '--gain-off', str(tmp_path / 'off')]) == 2

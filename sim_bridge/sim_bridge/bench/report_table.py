@@ -33,8 +33,11 @@ from typing import Iterable, Optional, Sequence
 import numpy as np
 
 SCENE_ORDER = ('tabletop', 'counter', 'physical_counter')
-POLICY_ORDER = ('gridsearch', 'random', 'nbv', 'avplug')  # the seed lists GridSearch first in each tier
-POLICY_LABEL = {'gridsearch': 'GridSearch', 'random': 'Random', 'nbv': 'NBV', 'avplug': 'AVPLUG'}
+# 'avplug_no_gain' is not a policy of the bench: the label of AVPLUG records run with graspability_gain=false when
+# they are tabulated beside the gain's (scripts/combine_gain_tables.py)
+POLICY_ORDER = ('gridsearch', 'random', 'nbv', 'avplug_no_gain', 'avplug')  # the seed lists GridSearch first
+POLICY_LABEL = {'gridsearch': 'GridSearch', 'random': 'Random', 'nbv': 'NBV', 'avplug_no_gain': 'AVPLUG, gain off',
+                'avplug': 'AVPLUG'}
 DEFAULT_TARGET = 'a19_bulb'
 TARGET_ORDER = ('a19_bulb', 'mug', 'cracker_box', 'mustard_bottle')  # sim_bridge.objects.TARGET_KINDS
 TARGET_LABEL = {'a19_bulb': 'A19 bulb', 'mug': 'Mug', 'cracker_box': 'Cracker box', 'mustard_bottle': 'Mustard bottle'}
