@@ -15,9 +15,21 @@ def test_planner_bench_synthetic_last_line_is_the_json_summary(capsys):
     assert summary['plan_ms_median'] > 0 and summary['plans'] == 4  # 2 maps x (observed, hidden) x 1 repeat
     assert set(summary['stages_ms']) == {'slice', 'candidates', 'outward_rays', 'gain', 'rank', 'total'}
     assert any(line.startswith('per-stage medians') for line in out)
+    assert summary['first_plan_ms_median'] > 0 and 'baseline_plan_ms_median' not in summary
+
+
+def test_planner_bench_planner_param_times_the_defaults_beside_it(capsys):
+    rc = cli.main(['plan', '--synthetic', '--seeds', '1', '--repeats', '2', '--planner-param',
+                   'graspability_gain=true'])
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert rc == 0 and summary['planner_params'] == {'graspability_gain': True}
+    assert summary['baseline_plan_ms_median'] > 0 and summary['baseline_first_plan_ms_median'] > 0
 
 
 def test_planner_bench_rejects_bad_arguments(capsys):
     assert cli.main(['plan', '--repeats', '0']) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and '--repeats' in err[0]
+    assert cli.main(['plan', '--planner-param', 'bogus=1']) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and 'bogus' in err[0]

@@ -11,6 +11,12 @@ cannot be imported) uses constructed maps instead and says so.
 Also measured on the same maps: the seed's plain gain (``occlusion_aware_gain=False``) — its plan time, how often it
 picks the same best view, and its gain on the same candidates vs the occlusion-aware default.
 
+``--planner-param KEY=VALUE`` (repeatable, as for ``avplug-bench rollouts``) times the planner with those
+``AvplugParams`` overrides AND, interleaved on the same maps, the default planner (``baseline``), so a switch such as
+``graspability_gain=true`` is measured side by side in one run. ``first_plan_ms_median``: the first of the repeats on
+each map (caches per frame, e.g. the graspability gain's registration, are cold there: what an episode's one plan
+per frame pays).
+
 Printed: one line per map and the per-stage medians; last stdout line, one JSON object:
 ``{"plan_ms_median": ..., "resolution_m": 0.01, "stages_ms": {...}, "source": "sim"|"synthetic", ...}``.
 """
@@ -35,6 +41,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--repeats', type=int, default=10, help='timed plans per map')
     parser.add_argument('--resolution', type=float, default=0.01, help='map resolution (m)')
     parser.add_argument('--synthetic', action='store_true', help='constructed maps instead of sim scenes')
+    parser.add_argument('--planner-param', action='append', default=[], metavar='KEY=VALUE',
+                        help='AvplugParams override of the timed planner; the default planner is timed beside it')
 
 
 def _check(args) -> None:
@@ -42,6 +50,9 @@ def _check(args) -> None:
         raise ValueError('--seeds and --repeats must be >= 1')
     if not (0.002 <= args.resolution <= 0.1):
         raise ValueError(f'--resolution must be within [0.002, 0.1] m, got {args.resolution}')
+    from sim_bridge.bench.rollouts import parse_planner_params
+
+    args.planner_overrides = parse_planner_params(args.planner_param)
 
 
 def _sim_maps(args, planner_factory):
@@ -134,10 +145,12 @@ def main(args) -> int:
     def factory(sphere, mesh):
         key = sphere.name
         if key not in planners:
-            planners[key] = (AvplugPlanner(sphere, mesh, AvplugParams()),
+            over = args.planner_overrides
+            planners[key] = (AvplugPlanner(sphere, mesh, AvplugParams(**over)),
                              AvplugPlanner(sphere, mesh, AvplugParams(occlusion_aware_gain=False,
                                                                       remember_target_points=False)),
-                             AvplugPlanner(sphere, mesh, AvplugParams(remember_target_points=False)))
+                             AvplugPlanner(sphere, mesh, AvplugParams(remember_target_points=False, **over)),
+                             AvplugPlanner(sphere, mesh, AvplugParams()) if over else None)
         return planners[key][0]
 
     source = 'synthetic' if args.synthetic else 'sim'
@@ -146,23 +159,36 @@ def main(args) -> int:
     stage_samples = {s: [] for s in STAGES}
     plain_ms, same_best, gain_diff, gains_aware, gains_plain, full_ms = [], [], [], [], [], []
     cases: dict = {}
+    first_ms, base_ms, base_first_ms = [], [], []
     print(f'# avplug-bench plan: {args.scene} tier {args.tier}, {args.seeds} scenes, {args.repeats} plans per map, '
           f'resolution {args.resolution} m, source {source}; load average {os.getloadavg()[0]:.2f} '
           f'on {os.cpu_count()} cpus')
     warmed = False
     for label, occ, pts, view, planner in maps:
-        _, plain, hidden = planners[planner.sphere.name]
+        _, plain, hidden, baseline = planners[planner.sphere.name]
         if not warmed:  # numba compile / cache load, not timed
-            planner.plan(occ, pts, view, np.random.default_rng(0))
-            plain.plan(occ, pts, view, np.random.default_rng(0))
+            for pl in (plain,) + ((baseline,) if baseline is not None else ()):
+                pl.reset(view)
+                pl.plan(occ, pts, view, np.random.default_rng(0))
             warmed = True
         totals = []
         plan = None
-        for _ in range(args.repeats):
-            plan = planner.plan(occ, pts, view, np.random.default_rng(0))
-            for s in STAGES:
-                stage_samples[s].append(plan.timings_ms.get(s, 0.0))
-            totals.append(plan.timings_ms['total'])
+        if baseline is not None:  # the same episode state as the timed planner: this scene's points so far
+            baseline._seen_target_points = planner._seen_target_points.copy()
+        for i in range(args.repeats):
+            for who, pl in (('timed', planner),) + ((('baseline', baseline),) if baseline is not None else ()):
+                p_ = pl.plan(occ, pts, view, np.random.default_rng(0))
+                if who == 'baseline':
+                    base_ms.append(p_.timings_ms['total'])
+                    if i == 0:
+                        base_first_ms.append(p_.timings_ms['total'])
+                    continue
+                plan = p_
+                for s in STAGES:
+                    stage_samples[s].append(plan.timings_ms.get(s, 0.0))
+                totals.append(plan.timings_ms['total'])
+                if i == 0:
+                    first_ms.append(plan.timings_ms['total'])
         # the same map with the target hidden: the fully-occluded case (Minkowski sums), the seed's 1 cm case
         hidden_totals = []
         for _ in range(args.repeats):
@@ -205,7 +231,15 @@ def main(args) -> int:
         'mean_gain_excess_plain_minus_aware': float(np.mean(gain_diff)) if gain_diff else None,
     }
     print(f'plain gain (seed text) vs occlusion-aware: {plain_summary}')
-    print(json.dumps({'plan_ms_median': stages['total'], 'resolution_m': args.resolution, 'stages_ms': stages,
+    side = {}
+    if base_ms:
+        side = {'planner_params': {k: v for k, v in args.planner_overrides.items()},
+                'baseline_plan_ms_median': float(np.median(base_ms)),
+                'baseline_first_plan_ms_median': float(np.median(base_first_ms))}
+        print(f"defaults beside it: plan ms median {side['baseline_plan_ms_median']:.2f}, first plan per map "
+              f"{side['baseline_first_plan_ms_median']:.2f}")
+    print(json.dumps({'plan_ms_median': stages['total'], 'first_plan_ms_median': float(np.median(first_ms)),
+                      **side, 'resolution_m': args.resolution, 'stages_ms': stages,
                       'full_case_plan_ms_median': float(np.median(full_ms)), 'source': source, 'scene': args.scene, 'tier': args.tier, 'maps': len(plain_ms),
                       'plans': len(stage_samples['total']), 'cases': cases, 'plain_gain': plain_summary,
                       'load_average_1min': os.getloadavg()[0]}))
