@@ -19,7 +19,7 @@ from avplug_msgs_py.stamps import stamp_to_ns
 from avplug_msgs_py.status import string_msg_to_json
 from avplug_nodes.core.sphere import View
 from avplug_nodes.core.types import views_from_pairs
-from avplug_nodes.tools.bag import bag_info, read_bag
+from avplug_nodes.tools.bag import BagWriter, bag_info, read_bag, read_bag_raw
 from episode_bag import write_episode
 
 pytestmark = pytest.mark.integration
@@ -93,8 +93,20 @@ def test_bag_play_clock_gives_the_same_plans_at_any_rate(ros_node, node_processe
     """The camera topics of a recorded episode, played at two rates into octree_mapper, target_detector and
     view_planner (all on use_sim_time, /clock from the player): the same map and target points per frame, the same
     plan, and every /clock value on the bag's timeline."""
-    bag = tmp_path / 'episode'
-    ep = write_episode(bag, num_plans=3, seed=0)
+    packed = tmp_path / 'episode'
+    ep = write_episode(packed, num_plans=3, seed=0)
+    # write_episode packs a message every 10 ms of bag time; spread the camera topics 4x (a frame every ~0.6 s, a
+    # real episode has about one a second), so that rate 1.5 stays within what the nodes' best-effort camera readers
+    # (keep last 5) keep up with on a loaded machine
+    bag = tmp_path / 'episode_camera'
+    camera = [names.COLOR_IMAGE_TOPIC, names.DEPTH_IMAGE_TOPIC, names.DEPTH_CAMERA_INFO_TOPIC, names.POINTS_TOPIC,
+              names.CAMERA_POSE_TOPIC]
+    topics = {t.name: t for t in bag_info(packed)['topics']}
+    with BagWriter(bag) as w:
+        for t in camera:
+            w.add_topic(t, topics[t].type_name, topics[t].qos)
+        for topic, _type, data, t_ns in read_bag_raw(packed, camera):
+            w.write(topic, data, 1_000_000_000 + 4 * (t_ns - 1_000_000_000))
     sim = ['-p', 'use_sim_time:=true']
 
     def start_nodes(rate: str) -> list:
@@ -126,8 +138,6 @@ def test_bag_play_clock_gives_the_same_plans_at_any_rate(ros_node, node_processe
     plan_cli = n.create_client(GetPlan, names.PLAN_VIEW_SERVICE)
     planner_reset = n.create_client(Trigger, names.PLANNER_RESET_SERVICE)
     map_reset = n.create_client(Trigger, names.MAP_RESET_SERVICE)
-    camera = [names.COLOR_IMAGE_TOPIC, names.DEPTH_IMAGE_TOPIC, names.DEPTH_CAMERA_INFO_TOPIC, names.POINTS_TOPIC,
-              names.CAMERA_POSE_TOPIC]
     frames = sorted({stamp_to_ns(m.header.stamp) for t, m, _ in read_bag(bag, [names.CAMERA_POSE_TOPIC])})
     poses = {stamp_to_ns(m.header.stamp): m for t, m, _ in read_bag(bag, [names.CAMERA_POSE_TOPIC])}
     bag_times = [t for _t, _m, t in read_bag(bag, camera)]
@@ -141,8 +151,6 @@ def test_bag_play_clock_gives_the_same_plans_at_any_rate(ros_node, node_processe
                    for t in camera)
 
     runs = {}
-    # 3x apart; the synthetic bag packs a frame every ~0.15 s of bag time (a real episode: one per second or more), so
-    # 1.5 here is ~10x real time for the nodes' best-effort camera readers (keep last 5)
     for rate in ('0.5', '1.5'):
         procs = start_nodes(rate)
         assert ros_node.spin_until(lambda: camera_subscriptions() >= 6, WAIT_S), camera_subscriptions()
