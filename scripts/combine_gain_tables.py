@@ -4,7 +4,10 @@
 records are relabelled ``avplug_no_gain`` ("AVPLUG, gain off"), so the p column of every other row is the paired
 one-sided Wilcoxon p-value that AVPLUG *with* the gain needs fewer steps (report_table.summarize).
 
-    .venv/bin/python scripts/combine_gain_tables.py --gain-on DIR --gain-off DIR [--out table.md]
+    .venv/bin/python scripts/combine_gain_tables.py --gain-on DIR --gain-off DIR [--out table.md] [--compact]
+
+``--compact``: one row per (target, scene, tier): AVPLUG's median steps with / without the gain, each baseline's
+median steps with its p-value against AVPLUG with the gain, extraction success and median travel with / without.
 """
 from __future__ import annotations
 
@@ -13,7 +16,39 @@ import json
 import sys
 from pathlib import Path
 
-from sim_bridge.bench.report_table import format_table, summarize
+from sim_bridge.bench.report_table import format_table, summarize, target_label
+
+
+def _f(v, d=1):
+    return '—' if v is None else f'{v:.{d}f}'
+
+
+def _p(v):
+    return '—' if v is None else ('<0.001' if v < 0.001 else f'{v:.3f}')
+
+
+def compact_table(rows: list[dict]) -> str:
+    """One line per (target, scene, tier) from ``summarize`` rows (module docstring)."""
+    by = {}
+    for r in rows:
+        by.setdefault((r['target'], r['scene'], r['tier']), {})[r['policy']] = r
+    out = ['| Target | Scene | Tier | AVPLUG steps: gain / off | GridSearch (p) | Random (p) | NBV (p) | '
+           'extracted: gain / off | travel [m]: gain / off |', '|---|---|---|---:|---:|---:|---:|---:|---:|']
+    for (target, scene, tier), pol in by.items():
+        on, off = pol.get('avplug'), pol.get('avplug_no_gain')
+
+        def base(name):
+            r = pol.get(name)
+            return '—' if r is None else f"{_f(r['steps_median'])} ({_p(r['p_vs_avplug'])})"
+
+        def both(key, fmt):
+            return ' / '.join(fmt(r[key]) if r is not None else '—' for r in (on, off))
+
+        out.append(f"| {target_label(target)} | {scene.capitalize()} | {tier} | "
+                   f"{both('steps_median', _f)} | {base('gridsearch')} | {base('random')} | {base('nbv')} | "
+                   f"{both('success_rate', lambda v: f'{100 * v:.0f} %')} | "
+                   f"{both('distance_median_m', lambda v: _f(v, 2))} |")
+    return '\n'.join(out)
 
 
 def load(path: Path) -> list[dict]:
@@ -26,6 +61,7 @@ def main(argv=None) -> int:
     ap.add_argument('--gain-on', required=True, type=Path)
     ap.add_argument('--gain-off', required=True, type=Path)
     ap.add_argument('--out', type=Path, default=None)
+    ap.add_argument('--compact', action='store_true', help='one row per configuration')
     args = ap.parse_args(argv)
     for d in (args.gain_on, args.gain_off):
         if not (d / 'results.json').is_file():
@@ -33,7 +69,8 @@ def main(argv=None) -> int:
             return 2
     on = load(args.gain_on)
     off = [{**r, 'policy': 'avplug_no_gain'} for r in load(args.gain_off) if r['policy'] == 'avplug']
-    text = format_table(summarize(on + off))
+    rows = summarize(on + off)
+    text = compact_table(rows) if args.compact else format_table(rows)
     if args.out:
         args.out.write_text(text + '\n')
     print(text)

@@ -214,4 +214,8 @@ def test_bench_gain_off_records_tabulate_beside_the_gain(tmp_path, capsys):
     assert policies == ['GridSearch', 'Random', 'NBV', 'AVPLUG, gain off', 'AVPLUG']
     rows = {r['policy']: r for r in summarize(recs + [{**r, 'policy': 'avplug_no_gain'} for r in off])}
     assert rows['avplug_no_gain']['p_vs_avplug'] is not None and rows['avplug']['p_vs_avplug'] is None
+    assert combine.main(['--gain-on', str(tmp_path / 'on'), '--gain-off', str(tmp_path / 'off'), '--compact']) == 0
+    compact = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith('| A19 bulb | Tabletop | 1 |')]
+    on, off = rows['avplug'], rows['avplug_no_gain']
+    assert len(compact) == 1 and f"| {on['steps_median']:.1f} / {off['steps_median']:.1f} |" in compact[0]
     assert combine.main(['--gain-on', str(tmp_path / 'missing'), '--gain-off', str(tmp_path / 'off')]) == 2
