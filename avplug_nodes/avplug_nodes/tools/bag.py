@@ -115,19 +115,13 @@ def tf_message_cdr(transforms: Sequence[tuple[str, str, int, Sequence[float], Se
 
 def camera_tf_cdr(pose_stamped) -> tuple[int, bytes]:
     """An rclpy ``geometry_msgs/PoseStamped`` of the camera (CAMERA_POSE_TOPIC, in its header frame) -> (stamp_ns,
-    the ``/tf`` TFMessage CDR of header frame -> CAMERA_OPTICAL_FRAME at the pose's stamp)."""
-    st = pose_stamped.header.stamp
-    stamp_ns = int(st.sec) * NS_PER_S + int(st.nanosec)
-    p, q = pose_stamped.pose.position, pose_stamped.pose.orientation
-    parent = pose_stamped.header.frame_id or names.WORLD_FRAME
-    return stamp_ns, tf_message_cdr([(parent, names.CAMERA_OPTICAL_FRAME, stamp_ns, (p.x, p.y, p.z),
-                                      (q.x, q.y, q.z, q.w))])
+    the ``/tf`` TFMessage CDR of header frame -> CAMERA_OPTICAL_FRAME at the pose's stamp); the pose is read and
+    checked as the live view reads it (``live_view.camera_transform``: ValueError for a non-finite pose or a
+    quaternion far from unit length)."""
+    from avplug_nodes.live_view import camera_transform
 
-
-def _tf_qos(static: bool):
-    from avplug_msgs_py.qos import TF_QOS, TF_STATIC_QOS
-
-    return TF_STATIC_QOS if static else TF_QOS
+    tf = camera_transform(pose_stamped)
+    return tf.stamp_ns, tf_message_cdr([(tf.parent, tf.child, tf.stamp_ns, tf.translation, tf.rotation)])
 
 
 def type_name_of(msg_or_class) -> str:
@@ -451,10 +445,12 @@ def _define_recorder_class():
             self._tf_stamps: dict[int, None] = {}  # the camera pose stamps already in /tf (the newest 256)
             self._pose_class = None
             if self.write_tf:
+                from avplug_msgs_py.qos import TF_QOS, TF_STATIC_QOS
+
                 self.topics = [t for t in self.topics if t not in TF_TOPICS]
                 for topic, static in ((names.TF_STATIC_TOPIC, True), (names.TF_TOPIC, False)):
                     if not self.writer.has_topic(topic):
-                        self.writer.add_topic(topic, TF_MESSAGE_TYPE, [_tf_qos(static)])
+                        self.writer.add_topic(topic, TF_MESSAGE_TYPE, [TF_STATIC_QOS if static else TF_QOS])
             self._discover()
             steady_timer(self, float(self.get_parameter('discovery_period_s').value), self._discover)
 
