@@ -21,12 +21,13 @@ venv:
 	@bash scripts/bootstrap.sh
 
 # Full suite: unit + rclpy integration + bag replay. pytest exit 5 ("no tests collected") is a failure here.
-# TEST_WORKERS pytest-xdist processes, one test file each at a time (module fixtures stay in one process); each
-# worker reserves a ROS domain of its own (test/conftest.py). Much of the suite waits on node processes and DDS, so
-# two workers on two cores overlap those waits. TEST_WORKERS=0: one process.
+# TEST_WORKERS pytest-xdist processes, one test file each at a time (module fixtures stay in one process; the
+# shutdown stress test's executables spread over the workers), the longest first (test/conftest.py); each worker
+# reserves a ROS domain of its own. Much of the suite waits on node processes and DDS, so two workers on two cores
+# overlap those waits. TEST_WORKERS=0: one process.
 TEST_WORKERS ?= 2
 test: venv
-	@$(PY) -m pytest test $(if $(filter-out 0,$(TEST_WORKERS)),-n $(TEST_WORKERS) --dist loadfile) $(PYTEST_ARGS); rc=$$?; \
+	@$(PY) -m pytest test $(if $(filter-out 0,$(TEST_WORKERS)),-n $(TEST_WORKERS) --dist loadgroup --no-loadscope-reorder) $(PYTEST_ARGS); rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests — that is a failure" >&2; exit 1; fi; exit $$rc
 
 demo: venv

@@ -23,7 +23,9 @@
 #
 # DDS traffic is isolated: ROS_DOMAIN_ID from the environment, else a free one reserved (domain_coordinator) for the
 # graph's lifetime; discovery LOCALHOST. Every child runs in its own process group and is stopped through it (SIGINT,
-# SIGKILL after --grace seconds), so `ros2 run`, which does not forward SIGINT, stops its node too.
+# SIGKILL after --grace seconds), so `ros2 run`, which does not forward SIGINT, stops its node too. A child that dies
+# by a signal cannot remove its Fast DDS shared-memory files (RAM in /dev/shm); the launcher then removes every such
+# zombie file set (python -m avplug_msgs_py.shm_clean: lock files no live process holds).
 # Exit code: the executive's (0 success, 1 episode failure, 2 could not start), 1 when a node died without --respawn,
 # 2 for bad arguments, 124 on --timeout, 0 when stopped by SIGINT / SIGTERM (the last line says so).
 set -u
@@ -193,6 +195,13 @@ signal_group() {  # signal_group SIG PID: the child's process group (ros2 run + 
   kill "-$1" -- "-$2" 2>/dev/null || kill "-$1" "$2" 2>/dev/null
 }
 
+KILLED_CHILD=''  # set when a child died by a signal (or was SIGKILLed): Fast DDS could not remove its /dev/shm files
+clean_shm() {  # the shared-memory files of killed participants stay in /dev/shm (RAM) until deleted
+  [ -n "$KILLED_CHILD" ] || return 0
+  KILLED_CHILD=''
+  "$PY" -m avplug_msgs_py.shm_clean --min-age-s 1 >&2 || echo "run_graph.sh: shm_clean failed" >&2
+}
+
 stop_children() {  # stop_children NAME...: SIGINT to each one's process group at once, SIGKILL after GRACE_S
   local name pid i alive
   local -a names=()
@@ -213,10 +222,12 @@ stop_children() {  # stop_children NAME...: SIGINT to each one's process group a
     if kill -0 "$pid" 2>/dev/null; then
       echo "run_graph.sh: $name (pid $pid) ignored SIGINT for ${GRACE_S} s; SIGKILL" >&2
       signal_group KILL "$pid"
+      KILLED_CHILD=1
     fi
     wait "$pid" 2>/dev/null
     unset "PIDS[$name]"
   done
+  clean_shm
 }
 
 stop_all() {  # every child at once (the executive has finished: the recorder has the whole episode)
@@ -283,6 +294,7 @@ while [ -z "$INTERRUPTED" ]; do
     [ -n "$pid" ] && ! kill -0 "$pid" 2>/dev/null || continue
     wait "$pid"; code=$?
     unset "PIDS[$name]"
+    if [ "$code" -ge 128 ]; then KILLED_CHILD=1; clean_shm; fi  # killed by a signal: remove what it left in /dev/shm
     if [ "$name" = arm_executive ] && [ -s "$RESULT" ]; then EXIT_CODE=$code; break 2; fi  # the episode is over
     echo "run_graph.sh: $name (pid $pid) exited with code $code; see $OUT/logs/$name.log" >&2
     if [ "$name" = bag_record ]; then BAG_PATH_OUT=''; continue; fi  # no bag, but the episode goes on

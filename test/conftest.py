@@ -9,6 +9,8 @@
 * After every test, each new ``.mcap`` file under the session's temporary directory (bags written by the test, its
   node processes or its fixtures) must pass the official reader strictly (``bag_audit.audit_mcap``: CRCs, type
   hashes, every message decoded by ``mcap_ros2``); a bag that does not fails the test that wrote it.
+* Before and after the session, zombie Fast DDS shared-memory files (of processes killed by a signal) are removed
+  from /dev/shm (``avplug_msgs_py.shm_clean``).
 """
 from __future__ import annotations
 
@@ -25,10 +27,23 @@ from bag_audit import audit_mcap  # noqa: E402
 from ros_helpers import NodeProcessLauncher, RosTestContext  # noqa: E402
 
 _domain_cm = None
+_shm_cleaned = None
+
+
+def _clean_shm(config):
+    """In the controlling process (not an xdist worker): remove the Fast DDS shared-memory files that killed node
+    processes left in /dev/shm (``avplug_msgs_py.shm_clean``), before the session (an earlier run's) and after it
+    (the fault tests kill nodes on purpose; left alone, each run held 2-3 GB of RAM)."""
+    if hasattr(config, 'workerinput'):
+        return None
+    from avplug_msgs_py.shm_clean import clean_zombies
+
+    return clean_zombies()
 
 
 def pytest_configure(config):
-    global _domain_cm
+    global _domain_cm, _shm_cleaned
+    _shm_cleaned = _clean_shm(config)
     # AVPLUG_TEST_DOMAIN_ID pins a domain by hand (debugging); otherwise reserve a free one for this session
     if os.environ.get('AVPLUG_TEST_DOMAIN_ID'):
         os.environ['ROS_DOMAIN_ID'] = os.environ['AVPLUG_TEST_DOMAIN_ID']
@@ -49,11 +64,51 @@ def pytest_configure(config):
 def pytest_unconfigure(config):
     if _domain_cm is not None:
         _domain_cm.__exit__(None, None, None)
+    _clean_shm(config)
 
 
 def pytest_report_header(config):
-    return (f"ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID')} "
-            f"ROS_AUTOMATIC_DISCOVERY_RANGE={os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE')}")
+    header = (f"ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID')} "
+              f"ROS_AUTOMATIC_DISCOVERY_RANGE={os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE')}")
+    if _shm_cleaned is not None and (_shm_cleaned.segments_removed or _shm_cleaned.ports_removed):
+        header += (f'; removed {_shm_cleaned.segments_removed} zombie Fast DDS segments from /dev/shm '
+                   f'({_shm_cleaned.bytes_freed / 1e6:.0f} MB)')
+    return header
+
+
+# Scheduling over xdist workers (``make test``: ``--dist loadgroup --no-loadscope-reorder``). Each test file is one
+# unit that runs on one worker (its module fixtures are built once), except the files in ``SPREAD_FILES``, whose tests
+# are units of their own (independent trials, no costly module fixture); units go out in this order: the longest
+# first (LPT), so the two workers finish together instead of one idling while the other runs the stress test.
+# Seconds: a two-worker fresh-clone run, 2026-12-17; a file not listed is short and keeps its collection order.
+LONG_FILES_S = {
+    'test/reliability/test_reliability_shutdown_stress.py': 225, 'test/bench/test_bench_rollouts.py': 111,
+    'test/reliability/test_reliability_faults.py': 102, 'test/graph/test_graph_episode.py': 101,
+    'test/sim/test_sim_target_plumbing.py': 56, 'test/graph/test_graph_ros2_mode.py': 48,
+    'test/bench/test_bench_sensing_arm.py': 40, 'test/bags/test_bag_sim_time.py': 30,
+    'test/graph/test_graph_executive_fake.py': 27, 'test/live/test_live_foxglove.py': 27,
+    'test/bench/test_bench_planner_param.py': 23, 'test/sim/test_sim_node.py': 23,
+}
+SPREAD_FILES = {'test/reliability/test_reliability_shutdown_stress.py'}  # one executable's 20 trials per unit
+
+
+def _test_file(item) -> str:
+    return item.nodeid.split('::', 1)[0]
+
+
+@pytest.hookimpl(tryfirst=True)  # before xdist's own hook, which turns the xdist_group marks into units
+def pytest_collection_modifyitems(config, items):
+    def cost(item) -> float:
+        f = _test_file(item)
+        secs = LONG_FILES_S.get(f, 0.0)
+        if f in SPREAD_FILES:
+            return secs / max(1, sum(1 for i in items if _test_file(i) == f))
+        return secs
+
+    items.sort(key=lambda i: -cost(i))  # stable: within a file, and among the short files, collection order
+    for item in items:
+        f = _test_file(item)
+        item.add_marker(pytest.mark.xdist_group(item.nodeid if f in SPREAD_FILES else f))
 
 
 @pytest.hookimpl(hookwrapper=True, tryfirst=True)

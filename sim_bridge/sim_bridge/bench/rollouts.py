@@ -15,7 +15,7 @@ For every configuration (target x scene x tier x policy) it runs N rollouts of `
 Oracle (``--oracle``): ``dexnet3`` (default, the seed's simulation protocol: ``sim_bridge.grasp_oracle``) or
 ``planarity`` (the robot-side planner decides); the start views are rejection-sampled with the same oracle.
 
-Difficulty probes: for the first ``--probe-scenes`` scenes of each (scene, tier), every ``PROBE_STRIDE``-th view of
+Difficulty probes: for the first ``--probe-scenes`` scenes of each (scene, tier), every ``--probe-stride``-th view of
 the GridSearch lattice is rendered and the oracle asked whether the target is graspable from it
 (``probe_lattice``); they run as tasks beside the rollouts.
 
@@ -75,7 +75,7 @@ POLICIES = ('avplug', 'gridsearch', 'random', 'nbv')  # avplug_nodes.core.polici
 TABLE_POLICY_ORDER = ('gridsearch', 'random', 'nbv', 'avplug')
 ORACLES = ('dexnet3', 'planarity')
 INJECT_MODES = ('raise', 'move', 'exit')
-PROBE_STRIDE = 5  # every 5th lattice view is probed for the difficulty table
+PROBE_STRIDE = 5  # default --probe-stride: every 5th lattice view is probed for the difficulty table
 
 
 def rollout_seed(base_seed: int, scene: str, tier: int, index: int) -> int:
@@ -111,6 +111,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'planner')
     parser.add_argument('--probe-scenes', type=int, default=3,
                         help='scenes per (scene, tier) whose lattice is probed for the difficulty table (0: none)')
+    parser.add_argument('--probe-stride', type=int, default=PROBE_STRIDE,
+                        help=f'probe every N-th GridSearch lattice view (default {PROBE_STRIDE})')
     parser.add_argument('--detector', default=None, choices=('ground_truth', 'hsv'),
                         help="target detection (default: ground_truth; hsv with --sensing realistic)")
     parser.add_argument('--sensing', default='ideal', choices=('ideal', 'realistic'),
@@ -242,14 +244,14 @@ def build_probes(args: argparse.Namespace) -> list[dict]:
     tiers = TIERS if args.tier == 'all' else (int(args.tier),)
     return [{'probe': 'lattice', 'scene': scene, 'tier': tier, 'target': target,
              'seed': rollout_seed(args.seed, scene, tier, i), 'index': i, 'oracle': args.oracle,
-             'sensing': args.sensing}
+             'sensing': args.sensing, 'stride': int(getattr(args, 'probe_stride', PROBE_STRIDE))}
             for target in targets_of(args) for scene in scenes for tier in tiers
             for i in range(min(args.probe_scenes, args.rollouts))]
 
 
 def probe_lattice(probe: dict) -> dict:
-    """Render every ``PROBE_STRIDE``-th GridSearch lattice view of the probe's scene and ask the oracle; the result
-    has ``graspable_fraction`` (or ``failure``)."""
+    """Render every ``stride``-th (default ``PROBE_STRIDE``) GridSearch lattice view of the probe's scene and ask the
+    oracle; the result has ``graspable_fraction`` (or ``failure``)."""
     from avplug_nodes.core.grid_search import GridSearchPlanner
     from sim_bridge.grasp_oracle import SimGraspOracle
     from sim_bridge.world import SceneConfig, SimWorld
@@ -263,7 +265,7 @@ def probe_lattice(probe: dict) -> dict:
             out['failure'] = 'scene did not settle'
             return out
         oracle = SimGraspOracle(world, probe['oracle'])
-        views = GridSearchPlanner(world.sphere).grid_views()[::PROBE_STRIDE]
+        views = GridSearchPlanner(world.sphere).grid_views()[::int(probe.get('stride', PROBE_STRIDE))]
         graspable = [oracle.is_graspable(world.render(v)) for v in views]
         out.update(views=len(views), graspable=int(sum(graspable)),
                    graspable_fraction=float(np.mean(graspable)) if views else None)
@@ -479,6 +481,8 @@ def _fail(message: str) -> int:
 def main(args: argparse.Namespace) -> int:
     if args.probe_scenes < 0:
         return _fail(f'--probe-scenes must be >= 0, got {args.probe_scenes}')
+    if args.probe_stride < 1:
+        return _fail(f'--probe-stride must be >= 1, got {args.probe_stride}')
     if args.rollouts < 1:
         return _fail(f'--rollouts must be >= 1, got {args.rollouts}')
     if args.jobs < 0:
