@@ -7,9 +7,11 @@ planner's ``grasp_pose_matrix``; without a camera pose, the no-roll rule of ``av
 
 Sequence:
 1. Approach: the tool moves on the straight line from ``standoff`` behind the contact point to the contact point.
-   ``standoff``: ``standoff_m`` if set, else (default) the planner's rule: the planning camera's depth of the contact
-   along the approach, max(0, (contact - camera) . approach), so the sim checks exactly the sweep the planner checked;
-   without a camera pose, ``DEFAULT_STANDOFF_M`` (0.25 m).
+   ``standoff``: ``standoff_m`` if set, else (default) the planner's rule: the tool starts where it is at the view,
+   its lip cup + shaft (``GripperModel.lip_ahead_of_camera_m``) in front of the camera, so standoff = max(0,
+   (contact - camera) . approach - lip_ahead), the sweep the planner's map and workcell checks test (until
+   2026-12-17 the lip started at the camera, 12.5 cm behind where the robot is: the flange then met a cabinet the
+   real tool stays clear of); without a camera pose, ``DEFAULT_STANDOFF_M`` (0.25 m).
    Collision verdict against the *exact* object meshes (not pybullet's convex-hull collision shapes, which are
    bigger than the rendered mesh of non-convex objects: spray bottle, CFL): every object's mesh surface (the target's
    but for the ``target_patch_m`` patch the cup seals on) is sampled on a barycentric grid of ``surface_spacing_m`` (1.5 mm; cached per mesh) and posed; the continuous swept
@@ -344,14 +346,17 @@ def _tilt_deg(R0: np.ndarray, R1: np.ndarray) -> float:
 
 def approach_standoff_m(T_contact: np.ndarray, params: GraspExecutionParams,
                         T_world_camera: Optional[np.ndarray] = None) -> float:
-    """Approach length (metres behind the contact where the tool tip starts): ``params.standoff_m`` if set, else the
-    planner's rule max(0, (contact - camera) . approach) given the planning camera, else ``DEFAULT_STANDOFF_M``."""
+    """Approach length (metres behind the contact where the tool's lip starts): ``params.standoff_m`` if set, else
+    the planner's rule given the planning camera: the tool is at the view, its lip ``lip_ahead_of_camera_m`` (cup +
+    shaft) in front of the camera, so max(0, (contact - camera) . approach - lip_ahead) (the sweep of the grasp
+    planner's map and workcell checks, ``suction_grasp.MapSweeps``); without a camera, ``DEFAULT_STANDOFF_M``."""
     if params.standoff_m is not None:
         return float(params.standoff_m)
     if T_world_camera is None:
         return DEFAULT_STANDOFF_M
     cam = np.asarray(T_world_camera, dtype=np.float64)[:3, 3]
-    return max(0.0, float((T_contact[:3, 3] - cam) @ T_contact[:3, 2]))
+    depth = float((T_contact[:3, 3] - cam) @ T_contact[:3, 2])
+    return max(0.0, depth - params.gripper.lip_ahead_of_camera_m)
 
 
 def _lift_steps(params: GraspExecutionParams) -> tuple[int, int]:

@@ -182,17 +182,22 @@ def test_sim_grasp_camera_body_sets_the_roll(tmp_path):
         w.close()
 
 
-def test_sim_grasp_approach_starts_at_the_camera_like_the_planner(tmp_path):
+def test_sim_grasp_approach_starts_where_the_tool_is_at_the_view_like_the_planner(tmp_path):
     w = _world(tmp_path, [{'builtin': 'a19_bulb', 'target': True, 'pose': [0.0, 0.0, 0.0]}])
     try:
         g = _side_grasp(w)
         T_contact = tool_pose(g, _side_camera(w, 0.42))
-        assert approach_standoff_m(T_contact, GraspExecutionParams(), _side_camera(w, 0.42)) == pytest.approx(0.42)
+        # the tool starts where it is at the view: its lip cup + shaft ahead of the camera
+        lip_ahead = GraspExecutionParams().gripper.lip_ahead_of_camera_m
+        assert lip_ahead == pytest.approx(0.125)
+        assert approach_standoff_m(T_contact, GraspExecutionParams(), _side_camera(w, 0.42)) == \
+            pytest.approx(0.42 - lip_ahead)
+        assert approach_standoff_m(T_contact, GraspExecutionParams(), _side_camera(w, 0.1)) == 0.0
         assert approach_standoff_m(T_contact, GraspExecutionParams()) == DEFAULT_STANDOFF_M
         assert approach_standoff_m(T_contact, GraspExecutionParams(standoff_m=0.1), _side_camera(w)) == 0.1
         r = execute_grasp(w.scene, g, GraspExecutionParams(), _side_camera(w, 0.42))
         assert r.success, r.reason
-        assert np.linalg.norm(r.trajectory[0][:3, 3] - g.contact_world) == pytest.approx(0.42)
+        assert np.linalg.norm(r.trajectory[0][:3, 3] - g.contact_world) == pytest.approx(0.42 - lip_ahead)
         # the planner's tool frame: the same axes
         assert np.allclose(T_contact, grasp_pose_matrix(g, _side_camera(w, 0.42)))
     finally:

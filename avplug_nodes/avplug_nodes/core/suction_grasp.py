@@ -107,6 +107,12 @@ class GripperModel:
         return self.cup_length_m + self.shaft_length_m + self.camera_body_depth_m + self.flange_length_m
 
     @property
+    def lip_ahead_of_camera_m(self) -> float:
+        """How far the lip is ahead of the camera (the camera body's front face) along the tool axis: at a view pose
+        the tool's lip is this far in front of the camera, which is where an approach from the view starts."""
+        return self.cup_length_m + self.shaft_length_m
+
+    @property
     def radius_m(self) -> float:
         """Radius of a cylinder about the tool axis that contains every part."""
         return float(max(self.cup_diameter_m / 2, self.shaft_diameter_m / 2, self.flange_diameter_m / 2,
@@ -662,8 +668,7 @@ class MapSweeps:
         # at the view the camera (the camera body's front face) is at the view pose, so the lip is cup + shaft ahead
         # of it: the approach the robot really sweeps starts there (the cloud check starts at the camera, harmless
         # for points, which are never behind it; for known faces and voxels it would test where the robot is now)
-        lip_ahead_m = gripper.cup_length_m + gripper.shaft_length_m
-        approach_m = np.maximum(np.asarray(standoffs, dtype=np.float64) - lip_ahead_m, 0.0)
+        approach_m = np.maximum(np.asarray(standoffs, dtype=np.float64) - gripper.lip_ahead_of_camera_m, 0.0)
         return MapSweeps(gripper, contacts_world, Rs_world, np.ascontiguousarray(approach_m),
                          np.ascontiguousarray(R_t @ WORLD_UP), float(p.extraction_m),
                          workcell if workcell is not None else empty, occupied, occupied_lift, unknown,
