@@ -230,9 +230,9 @@ if __name__ == '__main__':
     if '--record' not in sys.argv[1:]:
         print(__doc__)
         sys.exit(0)
-    from avplug_nodes.core.view_planner import AvplugPlanner
+    from avplug_nodes.core.view_planner import AvplugParams, AvplugPlanner
 
-    recorded = record_plans(lambda sphere, mesh: AvplugPlanner(sphere, mesh))
+    recorded = record_plans(lambda sphere, mesh: AvplugPlanner(sphere, mesh, AvplugParams(graspability_gain=False)))
     FIXTURE.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(FIXTURE, **recorded)
     print(f'wrote {FIXTURE}: {len(recorded)} arrays')

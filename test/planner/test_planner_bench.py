@@ -13,7 +13,9 @@ def test_planner_bench_synthetic_last_line_is_the_json_summary(capsys):
     summary = json.loads(out[-1])
     assert summary['resolution_m'] == 0.01 and summary['source'] == 'synthetic'
     assert summary['plan_ms_median'] > 0 and summary['plans'] == 4  # 2 maps x (observed, hidden) x 1 repeat
-    assert set(summary['stages_ms']) == {'slice', 'candidates', 'outward_rays', 'gain', 'rank', 'total'}
+    assert set(summary['stages_ms']) == {'slice', 'candidates', 'outward_rays', 'gain', 'target_views',
+                                         'graspability', 'rank', 'total'}
+    assert summary['target'] == 'a19_bulb'
     assert any(line.startswith('per-stage medians') for line in out)
     assert summary['first_plan_ms_median'] > 0 and 'baseline_plan_ms_median' not in summary
 
@@ -33,3 +35,6 @@ def test_planner_bench_rejects_bad_arguments(capsys):
     assert cli.main(['plan', '--planner-param', 'bogus=1']) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and 'bogus' in err[0]
+    assert cli.main(['plan', '--synthetic', '--target', 'mug']) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and '--target' in err[0]

@@ -17,6 +17,7 @@ from planner_fakes import GridBuilder
 TABLETOP = SCENE_SPHERES['tabletop']
 PSI = SuctionGraspParams().max_normal_angle_deg
 ON = AvplugParams(graspability_gain=True)
+OFF = AvplugParams(graspability_gain=False)  # the seed's AVPLUG (steps 1-7)
 
 
 @pytest.fixture(scope='module')
@@ -131,7 +132,7 @@ def test_planner_graspability_views_with_zero_delta_i_are_ranked(mesh):
     camera = TABLETOP.position(55.0, 0.0)
     occ, pts = box_scene(T, camera)
     cur = View.from_arrays(camera)
-    off = AvplugPlanner(TABLETOP, mesh)
+    off = AvplugPlanner(TABLETOP, mesh, OFF)
     off.reset(cur)
     p_off = off.plan(occ, pts, cur, np.random.default_rng(1))
     assert p_off.status == 'ok' and p_off.info['target_views_zero_gain']
@@ -163,15 +164,17 @@ def _assert_same_plans(a: dict, b: dict, exact: bool) -> None:
             np.testing.assert_allclose(a[k], b[k], rtol=0.0, atol=1e-12, err_msg=k)
 
 
-def test_planner_graspability_default_params_reproduce_the_plans_recorded_before_the_gain(recorded):
-    assert AvplugParams().graspability_gain is False
-    _assert_same_plans(record_plans(lambda sphere, mesh: AvplugPlanner(sphere, mesh)), recorded, exact=False)
-
-
-def test_planner_graspability_switched_off_is_the_default_planner_exactly(recorded):
+def test_planner_graspability_is_on_by_default(recorded):
+    """Issue 14: the gain won (fewer steps in 22 of 24 target x scene x tier configurations, less travel in 20,
+    the same extraction; README), so it is the default; the default planner is the gain's planner exactly."""
+    assert AvplugParams().graspability_gain is True
     default = record_plans(lambda sphere, mesh: AvplugPlanner(sphere, mesh))
+    on = record_plans(lambda sphere, mesh: AvplugPlanner(sphere, mesh, ON))
+    _assert_same_plans(default, on, exact=True)
+
+
+def test_planner_graspability_switched_off_reproduces_the_plans_recorded_before_the_gain(recorded):
     off = record_plans(lambda sphere, mesh: AvplugPlanner(sphere, mesh, AvplugParams(graspability_gain=False)))
-    _assert_same_plans(off, default, exact=True)
     _assert_same_plans(off, recorded, exact=False)
     # the scenarios cover the partial, remembered, fully-occluded, all-known and refused cases
     assert {STATUS_CODES[int(recorded[k])] for k in recorded if k.endswith('/status')} == {'ok', 'zero_gain'}
@@ -186,7 +189,7 @@ def test_planner_graspability_on_changes_the_plans_once_the_target_is_seen(recor
 # ------------------------------------------------------------------------------ (c) fully occluded: unchanged
 @pytest.mark.parametrize('scenario', ['bulb_full', 'all_known_no_target'])
 def test_planner_graspability_on_is_identical_to_off_when_the_target_is_fully_occluded(scenario):
-    off = run_scenario(scenario, lambda sphere, mesh: AvplugPlanner(sphere, mesh))
+    off = run_scenario(scenario, lambda sphere, mesh: AvplugPlanner(sphere, mesh, OFF))
     on = run_scenario(scenario, lambda sphere, mesh: AvplugPlanner(sphere, mesh, ON))
     assert len(on) == len(off) > 0
     for a, b in zip(on, off):

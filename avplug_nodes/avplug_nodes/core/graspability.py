@@ -233,7 +233,7 @@ def fibonacci_sphere(n: int) -> np.ndarray:
     return np.stack([r * np.cos(az), r * np.sin(az), z], axis=1)
 
 
-def _cell_keys(points: np.ndarray, spacing_m: float) -> np.ndarray:
+def cell_keys(points: np.ndarray, spacing_m: float) -> np.ndarray:
     """One int64 per ``spacing_m`` voxel of each point (cells within +-2^20 of the origin: +-3 km at 3 mm)."""
     g = np.floor(np.asarray(points, dtype=np.float64) / spacing_m).astype(np.int64) + (1 << 20)
     return (g[:, 0] << 42) | (g[:, 1] << 21) | g[:, 2]
@@ -279,7 +279,7 @@ def _build_model(mesh: trimesh.Trimesh, element_count: int, grasp: SuctionGraspP
     a_s = area / count
     s = float(np.sqrt(area / max(int(element_count), 1)))
     cls = np.argmax(nrm @ _CLASS_AXES.T, axis=1)
-    key = _cell_keys(pts, s) * 8 + cls
+    key = cell_keys(pts, s) * 8 + cls
     uniq, inv = np.unique(key, return_inverse=True)
     inv = inv.reshape(-1)
     e = len(uniq)
@@ -380,7 +380,7 @@ def observed_elements(cloud: np.ndarray, cameras: np.ndarray, tree: cKDTree, spa
     if len(cloud) == 0:
         return SurfaceElements.empty()
     r = grasp.cup_diameter_m / 2.0
-    _, first, counts = np.unique(_cell_keys(cloud, spacing_m), return_index=True, return_counts=True)
+    _, first, counts = np.unique(cell_keys(cloud, spacing_m), return_index=True, return_counts=True)
     x = cloud[first]
     lp = local_planarity(cloud, tree, x, r, _normal_radius(grasp))
     n = lp.normal

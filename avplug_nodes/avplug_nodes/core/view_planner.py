@@ -60,7 +60,7 @@ One ``plan`` call, on the occupancy map M of the current episode (states -1 unkn
    ``target_views=False, min_revisit_angle_deg=0`` is the seed's plain behaviour.
 7. Resolution is the episode's map choice: ``avplug_nodes.core.episode.choose_resolution`` (seed §4: 1 cm fully
    occluded, 3 cm otherwise).
-8. **Graspability gain (ours, switchable: ``graspability_gain``, default off; issue 14)**. Once the target is seen,
+8. **Graspability gain (ours, switchable: ``graspability_gain``, default on; issue 14)**. Once the target is seen,
    Delta I still only counts unknown space: nothing asks from where the visible target would be graspable (the
    seed's Fig. 4.3: it misses graspable vectors by centimetres and moves away to see more). With the gain, whenever
    target points are known (the frame's or the remembered ones; the planner also keeps them 3 mm-deduplicated with
@@ -87,8 +87,10 @@ One ``plan`` call, on the occupancy map M of the current episode (states -1 unkn
    farthest-point order, each along its normal and 6 directions ``grasp_view_tilt_deg`` from it; p on V within its
    theta / phi limits, c on the worksurface, the axis through the element; their Delta I is not computed: 0); the
    revisit and refused-view rules apply to them as to all. Fully occluded (no target points): G is never computed
-   and the plan is exactly steps 1-7's; with the gain off, likewise for every case
-   (``test/planner/test_planner_graspability_gain.py`` holds plans recorded before the gain existed).
+   and the plan is exactly steps 1-7's; with the gain off (the seed's AVPLUG), likewise for every case
+   (``test/planner/test_planner_graspability_gain.py`` holds plans recorded before the gain existed). On by default
+   since it won on the four targets (README "Four targets and the graspability gain": fewer steps in 22 of 24
+   configurations, less travel in 20, the same extraction).
 
 Frames: world (z up, worksurface z = 0), metres. The map is duck-typed (``avplug_nodes.core.occupancy_map``
 interface: ``support_plane_slice()``, ``raycast(origins, directions, max_lengths)``). No ROS imports.
@@ -113,6 +115,12 @@ from avplug_nodes.core.types import ViewPlan
 
 _GOLDEN = (1.0 + np.sqrt(5.0)) / 2.0
 UNKNOWN, FREE, OCCUPIED = -1, 0, 1
+
+
+def _query_tree(points: np.ndarray) -> cKDTree:
+    """A k-d tree for one batch of nearest-point queries: unbalanced, uncompacted nodes build in about half the time
+    (the target's ~18,000 points of a near view: 3 ms instead of 6) and the nearest distances are the same."""
+    return cKDTree(points, balanced_tree=False, compact_nodes=False)
 
 
 @dataclass(frozen=True)
@@ -146,8 +154,8 @@ class AvplugParams:
     num_target_view_points: int = param(16, 'target points the target views are aimed at', low=1)
     min_revisit_angle_deg: float = param(8.0, 'no candidate this close (position and axis) to a visited view; 0: off '
                                               '(deg)', low=0.0, high=180.0, high_open=True)
-    # step 8: the graspability gain (off by default: steps 1-7 exactly)
-    graspability_gain: bool = param(False, 'step 8: add the expected graspable target area G of each view to the '
+    # step 8: the graspability gain (on by default; off: steps 1-7 exactly, the seed's AVPLUG)
+    graspability_gain: bool = param(True, 'step 8: add the expected graspable target area G of each view to the '
                                            'objective, and views aimed along the target surface normals')
     graspability_weight: float = param(2.0, 'lambda: objective weight of G in alpha * (Delta I + lambda G) (step 8)',
                                        low=0.0)
@@ -284,7 +292,8 @@ class AvplugPlanner:
             return pts
         if len(pts):
             allp = np.concatenate([self._seen_target_points, pts])
-            _, first = np.unique(np.floor(allp / 0.01).astype(np.int64), axis=0, return_index=True)
+            # one int64 per 1 cm voxel (a 1-D unique: the rows' unique on axis 0 sorts lexically, ~10x slower)
+            _, first = np.unique(grasp_gain.cell_keys(allp, 0.01), return_index=True)
             merged = allp[np.sort(first)]
             if len(merged) > p.max_target_points:
                 merged = merged[:: int(np.ceil(len(merged) / p.max_target_points))]
@@ -311,7 +320,7 @@ class AvplugPlanner:
                 self._fine_version += 1
             return pts
         pts = pts[:: int(np.ceil(len(pts) / grasp_gain.MAX_FINE_POINTS))]
-        keys, first = np.unique(grasp_gain._cell_keys(pts, grasp_gain.FINE_SPACING_M), return_index=True)
+        keys, first = np.unique(grasp_gain.cell_keys(pts, grasp_gain.FINE_SPACING_M), return_index=True)
         cam = np.full(3, np.nan) if current_view is None else current_view.p
         if self.params.remember_target_points:
             new = ~np.isin(keys, self._fine_keys, assume_unique=True)
@@ -323,7 +332,7 @@ class AvplugPlanner:
             if len(self._fine_points) > grasp_gain.MAX_FINE_POINTS:
                 step = int(np.ceil(len(self._fine_points) / grasp_gain.MAX_FINE_POINTS))
                 self._fine_points, self._fine_cams = self._fine_points[::step], self._fine_cams[::step]
-            self._fine_keys = np.unique(grasp_gain._cell_keys(self._fine_points, grasp_gain.FINE_SPACING_M))
+            self._fine_keys = np.unique(grasp_gain.cell_keys(self._fine_points, grasp_gain.FINE_SPACING_M))
             self._fine_version += 1
             return pts[sel]
         sel = np.sort(first)
@@ -436,7 +445,7 @@ class AvplugPlanner:
             if len(pts) > p.max_target_points:
                 pts = pts[:: int(np.ceil(len(pts) / p.max_target_points))]
             iy, ix = np.nonzero((states == UNKNOWN) & on_ws)
-            d, _ = cKDTree(pts[:, :2]).query(np.stack([xs[ix], ys[iy]], axis=1), k=1,
+            d, _ = _query_tree(pts[:, :2]).query(np.stack([xs[ix], ys[iy]], axis=1), k=1,
                                              distance_upper_bound=p.partial_distance_threshold_m)
             near = np.isfinite(d) & (d <= p.partial_distance_threshold_m)
             iy, ix = iy[near], ix[near]
@@ -512,11 +521,21 @@ class AvplugPlanner:
         """[iy, ix] bool: slice cells whose centre is within ``partial_distance_threshold_m`` (xy) of a target
         point."""
         xs, ys, _ = self._cell_centres(sl)
-        gx, gy = np.meshgrid(xs, ys)
-        d, _ = cKDTree(np.asarray(target_points)[:, :2]).query(
-            np.stack([gx.ravel(), gy.ravel()], axis=1), k=1,
-            distance_upper_bound=self.params.partial_distance_threshold_m)
-        return (np.isfinite(d) & (d <= self.params.partial_distance_threshold_m)).reshape(gx.shape)
+        r = self.params.partial_distance_threshold_m
+        txy = np.asarray(target_points, dtype=np.float64)[:, :2]
+        mask = np.zeros((len(ys), len(xs)), dtype=bool)
+        if len(txy) == 0:
+            return mask
+        # only the cells in the points' bounding box grown by r can be that close: query those alone
+        lo, hi = txy.min(axis=0) - r, txy.max(axis=0) + r
+        jx = np.flatnonzero((xs >= lo[0]) & (xs <= hi[0]))
+        jy = np.flatnonzero((ys >= lo[1]) & (ys <= hi[1]))
+        if len(jx) == 0 or len(jy) == 0:
+            return mask
+        gx, gy = np.meshgrid(xs[jx], ys[jy])
+        d, _ = _query_tree(txy).query(np.stack([gx.ravel(), gy.ravel()], axis=1), k=1, distance_upper_bound=r)
+        mask[np.ix_(jy, jx)] = (np.isfinite(d) & (d <= r)).reshape(gx.shape)
+        return mask
 
     # --------------------------------------------------------------------------------------------------- step 3
     def information_gain(self, occ_map, sl, positions: np.ndarray, look_at: np.ndarray,

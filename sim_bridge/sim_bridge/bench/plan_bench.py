@@ -1,6 +1,7 @@
 """`avplug-bench plan`: AVPLUG view planning time on maps from real sim scenes, with a per-stage breakdown.
 
-Maps: for each scene seed, ``sim_bridge.world.SimWorld`` builds the scene (default tabletop, tier 3), a random view on
+Maps: for each scene seed, ``sim_bridge.world.SimWorld`` builds the scene (default tabletop, tier 3, the bulb as the
+known target; ``--target`` another of ``sim_bridge.objects.TARGET_KINDS``), a random view on
 V is rendered and inserted into the real ``OccupancyMap`` (1 cm by default): the "after 1 view" map; two more views,
 each AVPLUG's own choice on the map so far, make the "after 3 views" map. On each map the planner (warmed up once:
 numba compile / cache load) is timed ``--repeats`` times with the same rng seed, twice: with the target points of the
@@ -30,12 +31,21 @@ import time
 
 import numpy as np
 
-STAGES = ('slice', 'candidates', 'outward_rays', 'gain', 'rank', 'total')
+# 'target_views' and 'graspability' (step 8) are 0 where the planner skips them
+STAGES = ('slice', 'candidates', 'outward_rays', 'gain', 'target_views', 'graspability', 'rank', 'total')
+
+
+def _target_kinds() -> tuple:
+    from sim_bridge.objects import TARGET_KINDS
+
+    return tuple(TARGET_KINDS)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--scene', default='tabletop', choices=('tabletop', 'counter'))
     parser.add_argument('--tier', type=int, default=3, choices=(1, 2, 3))
+    parser.add_argument('--target', default='a19_bulb', choices=_target_kinds(),
+                        help="the scene's known target (default a19_bulb, the seed's); the planner gets its mesh")
     parser.add_argument('--seeds', type=int, default=3, help='number of scenes (seeds seed .. seed+N-1)')
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--repeats', type=int, default=10, help='timed plans per map')
@@ -46,6 +56,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _check(args) -> None:
+    if args.synthetic and args.target != 'a19_bulb':
+        raise ValueError('--target needs sim scenes (the synthetic maps hold a bulb stand-in)')
     if args.seeds < 1 or args.repeats < 1:
         raise ValueError('--seeds and --repeats must be >= 1')
     if not (0.002 <= args.resolution <= 0.1):
@@ -64,7 +76,7 @@ def _sim_maps(args, planner_factory):
     from sim_bridge.world import SceneConfig, SimWorld
 
     for seed in range(args.seed, args.seed + args.seeds):
-        world = SimWorld(SceneConfig(args.scene, args.tier, seed))
+        world = SimWorld(SceneConfig(args.scene, args.tier, seed, target=args.target))
         try:
             sphere = world.sphere
             planner = planner_factory(sphere, world.target_mesh)
@@ -160,7 +172,7 @@ def main(args) -> int:
     plain_ms, same_best, gain_diff, gains_aware, gains_plain, full_ms = [], [], [], [], [], []
     cases: dict = {}
     first_ms, base_ms, base_first_ms = [], [], []
-    print(f'# avplug-bench plan: {args.scene} tier {args.tier}, {args.seeds} scenes, {args.repeats} plans per map, '
+    print(f'# avplug-bench plan: {args.scene} tier {args.tier}, target {args.target}, {args.seeds} scenes, {args.repeats} plans per map, '
           f'resolution {args.resolution} m, source {source}; load average {os.getloadavg()[0]:.2f} '
           f'on {os.cpu_count()} cpus')
     warmed = False
@@ -174,6 +186,8 @@ def main(args) -> int:
         totals = []
         plan = None
         if baseline is not None:  # the same episode state as the timed planner: this scene's points so far
+            if baseline.initial_view is not planner.initial_view:  # a new scene: a new episode for both
+                baseline.reset(planner.initial_view)
             baseline._seen_target_points = planner._seen_target_points.copy()
         for i in range(args.repeats):
             for who, pl in (('timed', planner),) + ((('baseline', baseline),) if baseline is not None else ()):
@@ -240,7 +254,8 @@ def main(args) -> int:
               f"{side['baseline_first_plan_ms_median']:.2f}")
     print(json.dumps({'plan_ms_median': stages['total'], 'first_plan_ms_median': float(np.median(first_ms)),
                       **side, 'resolution_m': args.resolution, 'stages_ms': stages,
-                      'full_case_plan_ms_median': float(np.median(full_ms)), 'source': source, 'scene': args.scene, 'tier': args.tier, 'maps': len(plain_ms),
+                      'full_case_plan_ms_median': float(np.median(full_ms)), 'source': source, 'scene': args.scene, 'tier': args.tier,
+                      'target': args.target, 'maps': len(plain_ms),
                       'plans': len(stage_samples['total']), 'cases': cases, 'plain_gain': plain_summary,
                       'load_average_1min': os.getloadavg()[0]}))
     return 0
