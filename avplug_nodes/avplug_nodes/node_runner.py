@@ -186,6 +186,7 @@ def run_node(make_node: Callable[[], Any], args=None, *, name: str, spin: SpinSp
                 else:
                     executor.spin()  # returns (or raises ExternalShutdownException) once the context is shut down
     except (shutdown.ShutdownRequested, ExternalShutdownException, KeyboardInterrupt):
+        shutdown.STATE.acknowledged = True  # first, and no call (shutdown._State): the stop has got through
         code = 0
     except ParameterError as exc:
         print(f'{name}: {exc}', file=sys.stderr, flush=True)
@@ -202,6 +203,7 @@ def run_node(make_node: Callable[[], Any], args=None, *, name: str, spin: SpinSp
             traceback.print_exc()
             code = 1
     finally:
+        shutdown.STATE.acknowledged = True  # no re-raise into the clean-up (no call before it: shutdown._State)
         with shutdown.deferred():
             _clean_up(node, executor, on_exit, code)
     return shutdown.exit_code_for(code)

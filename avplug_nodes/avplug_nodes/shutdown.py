@@ -14,7 +14,9 @@ exits 0 and loses nothing it already recorded. One pattern gives that to every e
   there polls ``requested()`` (rclpy has shut the context down too, so waits wake up) and winds down in order. A
   ROS call that fails because the context went away under it is expected then (``avplug_nodes.node_runner`` maps
   it to a clean exit), never an error.
-* The handler raises at most once; later signals (a launcher's SIGINT then SIGTERM) never interrupt the clean-up.
+* The handler raises once per signal and never inside ``deferred()``, so later signals (a launcher's SIGINT then
+  SIGTERM) never interrupt the clean-up. A raise that library code swallowed (an ``except ImportError`` around a C
+  extension's import, which pybind11 turns the exception into) is repeated every 0.5 s until it gets through.
 
 ``run_main(module)`` is what the console scripts call: it imports the node's module (interruptible), runs its
 ``main()``, and turns a shutdown request into exit code 0. The process then ends with ``os._exit(code)`` once its own
@@ -32,6 +34,7 @@ import os
 import signal
 import sys
 import threading
+import time
 from typing import Callable, Iterator, NoReturn, Optional
 
 HANDLED_SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -53,9 +56,15 @@ class _State:
         self.raised = False
         self.event = threading.Event()  # set at the first signal: threads may wait on it
         self.callbacks: list[Callable[[], None]] = []
+        self.reraiser_started = False
+        # set by the code that catches ShutdownRequested (run_main, node_runner.run_node, the bench), as the first
+        # statement of its except clause and as a plain attribute store: no call, so no signal handler can run
+        # between the catch and the store (CPython runs them at calls and backward jumps); ends the re-raising
+        self.acknowledged = False
 
 
 _STATE = _State()
+STATE = _STATE  # for ``STATE.acknowledged = True`` in the except clauses that catch ShutdownRequested
 
 
 def _handler(signum: int, frame) -> None:
@@ -71,7 +80,33 @@ def _handler(signum: int, frame) -> None:
                 pass
     if st.defer_depth == 0 and not st.raised:
         st.raised = True
+        _start_reraiser()
         raise ShutdownRequested(signum)
+
+
+# A raised ShutdownRequested can be swallowed: a C extension's module init (pybind11) turns it into an ImportError,
+# and libraries guard optional imports with ``except ImportError`` or even ``except BaseException`` (trimesh does).
+# The stop would then be lost and the process run on (seen: sim_bridge, stopped 1.3 s into a cold start, still
+# building its node 20 s later). So while the program runs outside ``deferred()`` after the raise, the signal is
+# sent again every ``RERAISE_PERIOD_S`` until the exception gets through (``run_main`` then enters its exit path,
+# which is deferred for good; deferred code polls ``requested()`` and is not interrupted).
+RERAISE_PERIOD_S = 0.5
+
+
+def _start_reraiser() -> None:
+    st = _STATE
+    if st.reraiser_started:
+        return
+    st.reraiser_started = True
+
+    def reraise() -> None:
+        while not st.acknowledged:
+            time.sleep(RERAISE_PERIOD_S)
+            if not st.acknowledged and st.defer_depth == 0 and st.signum is not None:
+                st.raised = False  # the last one was swallowed: raise again at the main thread's next bytecode
+                os.kill(os.getpid(), st.signum)
+
+    threading.Thread(target=reraise, name='shutdown-reraise', daemon=True).start()
 
 
 def install() -> None:
@@ -153,14 +188,17 @@ def run_main(module: str, function: str = 'main', defer: bool = False) -> NoRetu
             fn = getattr(importlib.import_module(module), function)
             code = fn()
     except (ShutdownRequested, KeyboardInterrupt):
+        _STATE.acknowledged = True  # first, and no call (see _State)
         code = 0
     except BaseException:
+        _STATE.acknowledged = True
         # a C extension's module init (pybind11) turns the ShutdownRequested raised inside it into
         # "ImportError: initialization failed": after a request, any failure is the stop, not an error
         if not requested():
             raise
         code = 0
     finally:
+        _STATE.acknowledged = True
         _STATE.defer_depth += 1  # from here on the handler never raises
     if requested() or code is None:
         code = 0

@@ -91,7 +91,7 @@ def _check_artifacts(name: str, tmp: Path, i: int, log: str) -> None:
 def _trial(name: str, tmp: Path, i: int, bag: Path, rng: random.Random) -> tuple[int, str, float, str]:
     sig = signal.SIGINT if i % 2 else signal.SIGTERM
     log_path = tmp / f'{name.replace(" ", "_")}_{i}.log'
-    env = dict(os.environ)
+    env = dict(os.environ, PYTHONFAULTHANDLER='1')  # a hung process is sent SIGABRT: Python's stacks in its log
     if name == 'launcher':
         env.pop('ROS_DOMAIN_ID', None)  # each graph reserves a domain of its own: two run at a time
     with open(log_path, 'wb') as log:
@@ -114,8 +114,12 @@ def _trial(name: str, tmp: Path, i: int, bag: Path, rng: random.Random) -> tuple
         try:
             code = proc.wait(timeout=EXIT_S)
         except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(timeout=10)
+            os.killpg(proc.pid, signal.SIGABRT)  # faulthandler writes every thread's stack to the log
+            try:
+                proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait(timeout=10)
             code = 'hung'
     text = log_path.read_text(errors='replace')
     return code, sig.name, moment, text
@@ -150,7 +154,7 @@ def test_reliability_stopped_at_random_moments_exits_0(name, tmp_path, episode_b
     for i, f in enumerate(futures):
         code, sig, moment, log = f.result()
         if code != 0:
-            bad.append(f'trial {i}: {sig} after {moment:.2f} s -> exit {code}\n{log[-2500:]}')
+            bad.append(f'trial {i}: {sig} after {moment:.2f} s -> exit {code}\n{log[-6000:]}')
             continue
         try:
             _check_artifacts(name, tmp_path, i, log)

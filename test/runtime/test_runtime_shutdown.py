@@ -6,6 +6,7 @@ from __future__ import annotations
 import subprocess
 import sys
 import textwrap
+import time
 
 import pytest
 
@@ -41,6 +42,17 @@ def main():
             time.sleep(0.5)
         except BaseException:
             raise ImportError('initialization failed')
+        return 1
+    if mode == 'swallowed':  # library code swallows the stop (an optional import's except ImportError/BaseException)
+        note('start')
+        try:
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.5)
+        except BaseException:
+            note('swallowed')
+        for _ in range(3000):  # a 30 s warm-up goes on as if nothing had happened
+            time.sleep(0.01)
+        note('not stopped')
         return 1
     if mode == 'second_signal':  # a second signal never interrupts the clean-up
         try:
@@ -92,6 +104,16 @@ def test_runtime_a_signal_inside_deferred_waits_for_the_block(run):
 def test_runtime_a_failure_caused_by_the_stop_is_not_an_error(run):
     proc, text, _ = run('converted')
     assert proc.returncode == 0 and 'Traceback' not in proc.stderr, proc.stderr
+
+
+def test_runtime_a_swallowed_stop_is_raised_again_until_it_gets_through(run):
+    """A ShutdownRequested that library code catches is raised again (every 0.5 s) until it reaches run_main: the
+    process exits 0 soon, not after its 30 s warm-up (seen: sim_bridge stopped during a cold start's imports)."""
+    t0 = time.monotonic()
+    proc, text, _ = run('swallowed')
+    assert proc.returncode == 0 and 'Traceback' not in proc.stderr, proc.stderr
+    assert text == 'start\nswallowed\n'
+    assert time.monotonic() - t0 < 15.0  # the warm-up alone is 30 s; the re-raise comes 0.5 s after the first
 
 
 def test_runtime_a_second_signal_does_not_interrupt_the_clean_up(run):

@@ -540,6 +540,7 @@ def main(args: argparse.Namespace) -> int:
         else:
             run_local(tasks, args.jobs, progress, slots)
     except shutdown.ShutdownRequested as stop:  # Ctrl-C / SIGTERM: keep and write what was done
+        shutdown.STATE.acknowledged = True  # first, and no call (shutdown._State): no re-raise while writing
         interrupted = signal.Signals(stop.signum).name
     finally:
         progress.close()
