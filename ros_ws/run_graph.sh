@@ -281,6 +281,20 @@ if [ "$BAG" = 1 ] && [ -z "$INTERRUPTED" ]; then
   exe_argv avplug_nodes avplug-bag record --out "$BAG_DIR" --ros-args -p "use_sim_time:=$SIM_TIME"
   start_child bag_record "${ARGV[@]}"
   BAG_PATH_OUT="$BAG_DIR"
+  # the executive starts once the recorder hears the camera (avplug_msgs_py.names, CONTRACT.md): a slow recorder
+  # (the machine loaded, sim_bridge the last to advertise) otherwise missed an episode's first frames on sim time
+  RECORDER_WAIT_S=90
+  for ((i = 0; i < RECORDER_WAIT_S * 10; i++)); do
+    [ -z "$INTERRUPTED" ] && [ -n "${PIDS[bag_record]:-}" ] && kill -0 "${PIDS[bag_record]}" 2>/dev/null || break
+    missing=0
+    for topic in /wrist_camera/color/image_raw /wrist_camera/depth/image_raw /wrist_camera/depth/camera_info \
+                 /wrist_camera/pose; do
+      grep -q "matched $topic\$" "$OUT/logs/bag_record.log" 2>/dev/null || { missing=1; break; }
+    done
+    [ "$missing" = 0 ] && break
+    sleep 0.1
+  done
+  [ "${missing:-0}" = 0 ] || echo "run_graph.sh: the recorder did not hear the camera within ${RECORDER_WAIT_S} s; starting the episode anyway" >&2
 fi
 node_argv avplug_nodes arm_executive -p "result_path:=$RESULT"
 start_child arm_executive "${ARGV[@]}"

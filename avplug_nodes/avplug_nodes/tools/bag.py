@@ -442,6 +442,7 @@ def _define_recorder_class():
 
                 raise ParameterError(f'parameter static_transforms: {exc}') from None
             self._static_written = False
+            self._matched: set[str] = set()
             self._tf_stamps: dict[int, None] = {}  # the camera pose stamps already in /tf (the newest 256)
             self._pose_class = None
             if self.write_tf:
@@ -455,6 +456,10 @@ def _define_recorder_class():
             steady_timer(self, float(self.get_parameter('discovery_period_s').value), self._discover)
 
         def _discover(self) -> None:
+            for topic, sub in self._subs.items():  # 'matched': the subscription has a publisher (the launcher waits
+                if topic not in self._matched and sub.get_publisher_count() > 0:  # for the camera's, run_graph.sh)
+                    self._matched.add(topic)
+                    self.get_logger().info(f'matched {topic}')
             graph = dict(self.get_topic_names_and_types())
             for topic in self.topics:
                 if topic in self._subs or topic in self._skipped or topic not in graph:
