@@ -163,6 +163,9 @@ def steady_timer(node, period_s: float, callback: Callable[[], None], callback_g
                              clock=Clock(clock_type=ClockType.STEADY_TIME))
 
 
+SPIN_POLL_S = 0.2  # the longest a recorded stop waits for the spin loop to notice it (run_node)
+
+
 def run_node(make_node: Callable[[], Any], args=None, *, name: str, spin: SpinSpec = 'single',
              num_threads: int = 3, on_exit: Optional[Callable[[Any], None]] = None) -> int:
     """Init, build, spin and shut down one node; the process exit code (module docstring)."""
@@ -184,7 +187,12 @@ def run_node(make_node: Callable[[], Any], args=None, *, name: str, spin: SpinSp
                 if callable(spin):
                     code = spin(node, executor)
                 else:
-                    executor.spin()  # returns (or raises ExternalShutdownException) once the context is shut down
+                    # not executor.spin(): that relies on rclpy's signal thread shutting the context down and
+                    # waking the wait; a stop that landed as the executor was being set up once left a node
+                    # waiting for good (a fresh-clone stress trial). Returning to Python every SPIN_POLL_S lets
+                    # our own handler's record end the loop whatever rclpy's thread did
+                    while not shutdown.requested() and rclpy.ok(context=node.context):
+                        executor.spin_once(timeout_sec=SPIN_POLL_S)
     except (shutdown.ShutdownRequested, ExternalShutdownException, KeyboardInterrupt):
         shutdown.STATE.acknowledged = True  # first, and no call (shutdown._State): the stop has got through
         code = 0
