@@ -16,7 +16,8 @@ exits 0 and loses nothing it already recorded. One pattern gives that to every e
   it to a clean exit), never an error.
 * The handler raises once per signal and never inside ``deferred()``, so later signals (a launcher's SIGINT then
   SIGTERM) never interrupt the clean-up. A raise that library code swallowed (an ``except ImportError`` around a C
-  extension's import, which pybind11 turns the exception into) is repeated every 0.5 s until it gets through.
+  extension's import, which pybind11 turns the exception into) is repeated after 5 s, then every 2 s, until it
+  gets through.
 
 ``run_main(module)`` is what the console scripts call: it imports the node's module (interruptible), runs its
 ``main()``, and turns a shutdown request into exit code 0. The process then ends with ``os._exit(code)`` once its own
@@ -88,9 +89,11 @@ def _handler(signum: int, frame) -> None:
 # and libraries guard optional imports with ``except ImportError`` or even ``except BaseException`` (trimesh does).
 # The stop would then be lost and the process run on (seen: sim_bridge, stopped 1.3 s into a cold start, still
 # building its node 20 s later). So while the program runs outside ``deferred()`` after the raise, the signal is
-# sent again every ``RERAISE_PERIOD_S`` until the exception gets through (``run_main`` then enters its exit path,
+# sent again ``RERAISE_AFTER_S`` later and then every ``RERAISE_PERIOD_S`` until the exception gets through
+# (``run_main`` then enters its exit path,
 # which is deferred for good; deferred code polls ``requested()`` and is not interrupted).
-RERAISE_PERIOD_S = 0.5
+RERAISE_AFTER_S = 5.0  # first repeat: a normal stop has unwound and exited long before (a repeat that lands in a
+RERAISE_PERIOD_S = 2.0  # library's native finalizer, e.g. llvmlite's __del__ during the unwinding, can crash it)
 
 
 def _start_reraiser() -> None:
@@ -100,6 +103,7 @@ def _start_reraiser() -> None:
     st.reraiser_started = True
 
     def reraise() -> None:
+        time.sleep(RERAISE_AFTER_S - RERAISE_PERIOD_S)
         while not st.acknowledged:
             time.sleep(RERAISE_PERIOD_S)
             if not st.acknowledged and st.defer_depth == 0 and st.signum is not None:

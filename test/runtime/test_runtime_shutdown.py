@@ -107,13 +107,13 @@ def test_runtime_a_failure_caused_by_the_stop_is_not_an_error(run):
 
 
 def test_runtime_a_swallowed_stop_is_raised_again_until_it_gets_through(run):
-    """A ShutdownRequested that library code catches is raised again (every 0.5 s) until it reaches run_main: the
+    """A ShutdownRequested that library code catches is raised again (after 5 s) until it reaches run_main: the
     process exits 0 soon, not after its 30 s warm-up (seen: sim_bridge stopped during a cold start's imports)."""
     t0 = time.monotonic()
     proc, text, _ = run('swallowed')
     assert proc.returncode == 0 and 'Traceback' not in proc.stderr, proc.stderr
     assert text == 'start\nswallowed\n'
-    assert time.monotonic() - t0 < 15.0  # the warm-up alone is 30 s; the re-raise comes 0.5 s after the first
+    assert time.monotonic() - t0 < 20.0  # the warm-up alone is 30 s; the repeat comes 5 s after the first raise
 
 
 def test_runtime_a_second_signal_does_not_interrupt_the_clean_up(run):

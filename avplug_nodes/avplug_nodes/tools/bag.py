@@ -497,6 +497,9 @@ def _define_recorder_class():
             self.total += 1
             if self.writer.counts[topic] == 1:
                 self.get_logger().info(f'first message on {topic}')
+            if topic not in self._matched:  # a message came: matched, even while a flood of them starves the timer
+                self._matched.add(topic)
+                self.get_logger().info(f'matched {topic}')
             if self.write_tf and topic == names.CAMERA_POSE_TOPIC:
                 self._write_camera_tf(data, t_ns)
 
