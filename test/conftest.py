@@ -98,12 +98,13 @@ def _test_file(item) -> str:
 
 @pytest.hookimpl(tryfirst=True)  # before xdist's own hook, which turns the xdist_group marks into units
 def pytest_collection_modifyitems(config, items):
+    per_file: dict[str, int] = {}
+    for item in items:
+        per_file[_test_file(item)] = per_file.get(_test_file(item), 0) + 1
+
     def cost(item) -> float:
         f = _test_file(item)
-        secs = LONG_FILES_S.get(f, 0.0)
-        if f in SPREAD_FILES:
-            return secs / max(1, sum(1 for i in items if _test_file(i) == f))
-        return secs
+        return LONG_FILES_S.get(f, 0.0) / (per_file[f] if f in SPREAD_FILES else 1)
 
     items.sort(key=lambda i: -cost(i))  # stable: within a file, and among the short files, collection order
     for item in items:

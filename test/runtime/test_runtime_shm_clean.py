@@ -76,7 +76,6 @@ def _mapped_segments(pid: int) -> set[str]:
 
 
 @pytest.mark.integration
-@pytest.mark.skipif(not Path('/dev/shm').is_dir() or not sys.platform.startswith('linux'), reason='Linux /dev/shm')
 def test_shm_clean_removes_a_killed_nodes_segment_and_keeps_a_live_ones(tmp_path):
     """A node killed with SIGKILL leaves its segment (the leak); the cleaner removes it, not a live node's."""
     procs = [subprocess.Popen([console_script('target_detector')], stdout=subprocess.DEVNULL,
