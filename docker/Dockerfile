@@ -45,7 +45,7 @@ ENV DEBIAN_FRONTEND=noninteractive PYTHONUNBUFFERED=1
 # -d of the wheel); rosbag2's MCAP plugin (`ros2 bag info` reads our bags); domain_coordinator, with which
 # run_graph.sh reserves a ROS_DOMAIN_ID when none is set
 RUN apt-get update && apt-get install -y --no-install-recommends \
-        python3-venv libusb-1.0-0 libgl1 libegl1 libx11-6 libgomp1 \
+        python3-venv libusb-1.0-0 libgl1 libegl1 libx11-6 libgomp1 procps \
         ros-jazzy-rosbag2-storage-mcap ros-jazzy-domain-coordinator \
     && rm -rf /var/lib/apt/lists/*
 

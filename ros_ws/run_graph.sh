@@ -202,13 +202,37 @@ clean_shm() {  # the shared-memory files of killed participants stay in /dev/shm
   "$PY" -m avplug_msgs_py.shm_clean --min-age-s 1 >&2 || echo "run_graph.sh: shm_clean failed" >&2
 }
 
+ARM_WAIT_S=20  # a node's start-up until shutdown.install: ~0.1-0.5 s; 40x for a loaded machine
+group_armed() {  # group_armed PGID: a process of the child's group catches SIGTERM, i.e. avplug_nodes.shutdown.install
+  # has run and a stop is handled (exit 0) from here on; before it a signal lands in the interpreter's own start-up
+  # (site, .pth files), where it kills the process or raises KeyboardInterrupt: a recorder then leaves no bag
+  local pid cgt
+  for pid in $(pgrep -g "$1"); do
+    cgt="$(sed -n 's/^SigCgt:[[:space:]]*//p' "/proc/$pid/status" 2>/dev/null)"
+    [ -n "$cgt" ] && (( (16#$cgt >> 14) & 1 )) && return 0  # bit 14: signal 15, SIGTERM
+  done
+  return 1
+}
+
 stop_children() {  # stop_children NAME...: SIGINT to each one's process group at once, SIGKILL after GRACE_S
-  local name pid i alive
+  local name pid i alive unarmed
   local -a names=()
   for name in "$@"; do
-    pid="${PIDS[$name]:-}"
-    [ -n "$pid" ] || continue
-    names+=("$name")
+    [ -n "${PIDS[$name]:-}" ] && names+=("$name")
+  done
+  # a supervisor defers a stop until the child can handle it (as the suite's deferred_signals does): bounded
+  for ((i = 0; i < ARM_WAIT_S * 10; i++)); do
+    unarmed=''
+    for name in "${names[@]}"; do
+      pid="${PIDS[$name]}"
+      kill -0 "$pid" 2>/dev/null && ! group_armed "$pid" && { unarmed="$name"; break; }
+    done
+    [ -z "$unarmed" ] && break
+    sleep 0.1
+  done
+  [ -z "$unarmed" ] || echo "run_graph.sh: $unarmed did not finish starting within ${ARM_WAIT_S} s; stopping it anyway" >&2
+  for name in "${names[@]}"; do
+    pid="${PIDS[$name]}"
     kill -0 "$pid" 2>/dev/null && signal_group INT "$pid"
   done
   for ((i = 0; i < GRACE_S * 10; i++)); do
@@ -294,7 +318,7 @@ if [ "$BAG" = 1 ] && [ -z "$INTERRUPTED" ]; then
     [ "$missing" = 0 ] && break
     sleep 0.1
   done
-  [ "${missing:-0}" = 0 ] || echo "run_graph.sh: the recorder did not hear the camera within ${RECORDER_WAIT_S} s; starting the episode anyway" >&2
+  [ "${missing:-0}" = 0 ] || [ -n "$INTERRUPTED" ] || echo "run_graph.sh: the recorder did not hear the camera within ${RECORDER_WAIT_S} s; starting the episode anyway" >&2
 fi
 node_argv avplug_nodes arm_executive -p "result_path:=$RESULT"
 start_child arm_executive "${ARGV[@]}"

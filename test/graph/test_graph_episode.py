@@ -116,7 +116,11 @@ def test_graph_gridsearch_episode_succeeds_on_simulated_time_with_tf_in_its_bag(
     assert set(r['stamps_ns']) <= tf_stamps  # a transform for every frame the episode observed
 
 
-def test_graph_launcher_stops_every_child_on_sigint(tmp_path):
+@pytest.mark.parametrize('stop_after, sig', [('arm_executive', signal.SIGINT), ('bag_record', signal.SIGTERM)])
+def test_graph_launcher_stops_every_child_on_sigint(stop_after, sig, tmp_path):
+    """Stopped as soon as a child is started: the child is still in its interpreter's start-up (site, before any
+    project code can handle a signal), and the launcher must defer the stop until it can (run_graph.sh
+    group_armed). The recorder stopped there leaves a readable bag."""
     out = tmp_path / 'demo'
     err_path = tmp_path / 'launcher.err'
     with open(err_path, 'w') as err, open(tmp_path / 'launcher.out', 'w') as stdout:
@@ -127,12 +131,11 @@ def test_graph_launcher_stops_every_child_on_sigint(tmp_path):
             # every child started and alive; interrupt at once, while the executive still waits for the graph to come
             # up (node warm-ups take seconds), so the episode cannot have finished first (a quiet machine runs a
             # whole one-step episode in well under 30 s: waiting for a later event raced with it)
-            assert wait_until(lambda: 'arm_executive' in started_children(err_path.read_text()),
-                              EPISODE_TIMEOUT_S), err_path.read_text()
+            assert wait_until(lambda: stop_after in started_children(err_path.read_text()),
+                              EPISODE_TIMEOUT_S, step_s=0.01), err_path.read_text()
+            os.kill(proc.pid, sig)
             children = started_children(err_path.read_text())
-            assert set(NODES) | {'arm_executive'} <= set(children)
-            assert all(pid_alive(pid) for pid in children.values()), children
-            os.kill(proc.pid, signal.SIGINT)
+            assert set(NODES) | {stop_after} <= set(children)
             proc.wait(timeout=60)
         finally:
             if proc.poll() is None:
@@ -142,8 +145,14 @@ def test_graph_launcher_stops_every_child_on_sigint(tmp_path):
     assert wait_until(lambda: not any(pid_alive(pid) for pid in children.values()), 10.0), \
         {n: p for n, p in children.items() if pid_alive(p)}
     last = json.loads((tmp_path / 'launcher.out').read_text().strip().splitlines()[-1])
-    assert last['success'] is False and last['failure'] == 'interrupted by SIGINT'
+    assert last['success'] is False and last['failure'] == f'interrupted by {sig.name}'
     assert CONTRACT_KEYS <= set(last)
+    logs = {p.stem: p.read_text(errors='replace') for p in (out / 'logs').glob('*.log')}
+    assert not [n for n, text in logs.items() if 'Traceback' in text], logs  # no KeyboardInterrupt in start-up
+    from avplug_nodes.tools.bag import bag_info, read_bag
+
+    info = bag_info(out / 'bag')  # raises when the bag has no footer
+    assert sum(1 for _ in read_bag(out / 'bag')) == info['message_count']
 
 
 FRAME_TIMEOUT_S = 60.0  # one frame through mapper + detector on a loaded machine (~10x)

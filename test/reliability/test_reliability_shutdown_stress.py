@@ -12,9 +12,11 @@ where a signal still has its default action (SIGTERM kills, an inherited SIG_IGN
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import random
+import re
 import signal
 import subprocess
 import threading
@@ -31,6 +33,8 @@ pytestmark = pytest.mark.integration
 TRIALS = int(os.environ.get('AVPLUG_STRESS_TRIALS', '20'))
 PARALLEL = 3  # trials at a time: the moments are random in each process's own progress either way
 EXIT_S = 20.0  # a clean exit takes < 1 s; 20x for a loaded machine
+# the launcher: its children finish starting (run_graph.sh ARM_WAIT_S, ~1 s), stop (--grace 10), and it reports
+LAUNCHER_EXIT_S = 45.0
 ROOT = Path(__file__).resolve().parents[2]
 LAUNCHER = ROOT / 'ros_ws' / 'run_graph.sh'
 
@@ -112,17 +116,36 @@ def _trial(name: str, tmp: Path, i: int, bag: Path, rng: random.Random) -> tuple
         time.sleep(moment)
         proc.send_signal(sig)
         try:
-            code = proc.wait(timeout=EXIT_S)
+            code = proc.wait(timeout=LAUNCHER_EXIT_S if name == 'launcher' else EXIT_S)
         except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGABRT)  # faulthandler writes every thread's stack to the log
-            try:
-                proc.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait(timeout=10)
             code = 'hung'
     text = log_path.read_text(errors='replace')
+    if code == 'hung':
+        text += _stop_hung(proc, text if name == 'launcher' else '')
     return code, sig.name, moment, text
+
+
+def _stop_hung(proc: subprocess.Popen, launcher_log: str) -> str:
+    """Ends a hung trial and everything it started, and says what each process was doing.
+
+    A launcher's children run in process groups of their own (``run_graph.sh`` spawns them with job control): they
+    are stopped too, so a hung trial cannot leave a graph behind to load the machine and flood its bag."""
+    groups = [proc.pid] + [int(pid) for pid in re.findall(r'started \S+ \(pid (\d+)\)', launcher_log)]
+    table = subprocess.run(['ps', '-e', '-o', 'pid,pgid,stat,etime,wchan:24,args'], capture_output=True,
+                           text=True).stdout.splitlines()
+    snapshot = '\n'.join(table[:1] + [ln for ln in table[1:] if int(ln.split()[1]) in groups])
+    for sig in (signal.SIGABRT, signal.SIGKILL):  # SIGABRT first: faulthandler writes every thread's stack
+        for pgid in groups:
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(pgid, sig)
+        try:
+            proc.wait(timeout=5)
+            if sig == signal.SIGABRT:
+                time.sleep(1.0)  # the children's stacks reach their logs
+        except subprocess.TimeoutExpired:
+            pass
+    proc.wait(timeout=10)
+    return f'\n--- processes when it hung:\n{snapshot}'
 
 
 def _graph_log(tmp: Path, i: int) -> bytes:
