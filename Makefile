@@ -13,7 +13,8 @@ LIVE ?=
 LIVE_PORT ?=
 SIM_TIME ?=
 BENCH_OUT ?= bench_out
-PYTEST_ARGS ?=
+# the 25 slowest tests are listed after the summary: where the suite's time goes, on every CI run
+PYTEST_ARGS ?= --durations=25
 
 .PHONY: venv test test-unit demo bench colcon clean
 

@@ -14,6 +14,11 @@
   (``scripts/measure_stock_delivery.py``, figures in README).
 * ``LATCHED_QOS`` — maps, plans, chosen views, status: reliable, transient local, keep last 1, so a subscriber that
   joins late (RViz, a test) still gets the latest value.
+* ``EVENT_LOG_QOS`` — the status streams (executive, planner): latched like ``LATCHED_QOS``, but the writer keeps its
+  last 100 messages, so a subscriber that matched late still gets the episode's events from the start. A recorder
+  subscribes to a topic only once it discovers its publisher, and the executive is the graph's last participant: on
+  a loaded machine the recorder matched it after the first events, and with a depth-1 history the bag began
+  mid-episode (a fresh-clone run's bag had no ``observed`` event). A depth-1 reader still gets just the latest.
 * ``RELIABLE_QOS`` — everything else that must not be dropped: reliable, volatile, keep last 10.
 
 TARGET_POINTS_TOPIC and TARGET_MASK_TOPIC are latched (``LATCHED_QOS`` on both sides): the detector publishes each
@@ -34,6 +39,8 @@ SENSOR_DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliabili
                              durability=DurabilityPolicy.VOLATILE)
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+EVENT_LOG_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
 RELIABLE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.VOLATILE)
 CAMERA_PUBLISHER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.RELIABLE,
@@ -67,9 +74,9 @@ _TOPIC_PROFILES = {
     'CANDIDATE_VIEWS_TOPIC': LATCHED_QOS,
     'CANDIDATE_GAINS_TOPIC': LATCHED_QOS,
     'PLAN_TIME_TOPIC': RELIABLE_QOS,
-    'EXECUTIVE_STATUS_TOPIC': LATCHED_QOS,
+    'EXECUTIVE_STATUS_TOPIC': EVENT_LOG_QOS,
     'SIM_SCENE_MARKERS_TOPIC': LATCHED_QOS,
-    'PLANNER_STATUS_TOPIC': LATCHED_QOS,
+    'PLANNER_STATUS_TOPIC': EVENT_LOG_QOS,
     'SIM_GRASP_RESULT_TOPIC': LATCHED_QOS,
     'SIM_STATUS_TOPIC': LATCHED_QOS,
     'PROBE_CLOUD_TOPIC': SENSOR_DATA_QOS,  # the probe's default (--qos reliable overrides)

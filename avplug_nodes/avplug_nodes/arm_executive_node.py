@@ -175,7 +175,8 @@ class ArmExecutive(Node):
         self.create_subscription(Float64, names.PLAN_TIME_TOPIC, self._on_plan_time, RELIABLE_QOS)
         self.create_subscription(String, names.PLANNER_STATUS_TOPIC, self._on_planner_status, LATCHED_QOS)
         self.create_subscription(String, names.SIM_GRASP_RESULT_TOPIC, self._on_grasp_result, LATCHED_QOS)
-        self._status_pub = self.create_publisher(String, names.EXECUTIVE_STATUS_TOPIC, LATCHED_QOS)
+        self._status_pub = self.create_publisher(String, names.EXECUTIVE_STATUS_TOPIC,
+                                                qos_for_topic(names.EXECUTIVE_STATUS_TOPIC))
 
         self._grasp_cli = self.create_client(Trigger, names.PLAN_GRASP_SERVICE)
         self._view_cli = self.create_client(GetPlan, names.PLAN_VIEW_SERVICE)

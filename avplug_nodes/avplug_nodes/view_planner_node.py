@@ -53,7 +53,7 @@ from avplug_msgs_py import names, plan_msgs
 from avplug_msgs_py.errors import MessageDecodeError
 from avplug_msgs_py.point_cloud2 import cloud_to_xyz
 from avplug_msgs_py.pose import matrix_to_pose_stamped
-from avplug_msgs_py.qos import LATCHED_QOS, qos_for_topic
+from avplug_msgs_py.qos import qos_for_topic
 from avplug_msgs_py.stamps import ns_to_stamp, stamp_to_ns
 from avplug_msgs_py.status import json_to_string_msg
 from avplug_nodes import shutdown, target_models
@@ -162,7 +162,8 @@ class ViewPlannerNode(Node):
         self.gains_pub = self.create_publisher(MarkerArray, names.CANDIDATE_GAINS_TOPIC,
                                                qos_for_topic(names.CANDIDATE_GAINS_TOPIC))
         self.time_pub = self.create_publisher(Float64, names.PLAN_TIME_TOPIC, qos_for_topic(names.PLAN_TIME_TOPIC))
-        self.status_pub = self.create_publisher(String, names.PLANNER_STATUS_TOPIC, LATCHED_QOS)
+        self.status_pub = self.create_publisher(String, names.PLANNER_STATUS_TOPIC,
+                                                qos_for_topic(names.PLANNER_STATUS_TOPIC))
         self.get_logger().info(
             f'view_planner ready: policy={self.policy} target={self.target} sphere={self.sphere.name} '
             f'r={self.sphere.radius_m:.3f} m '

@@ -11,7 +11,7 @@ from std_msgs.msg import String
 
 from avplug_msgs_py import names
 from avplug_msgs_py.errors import MessageDecodeError
-from avplug_msgs_py.qos import LATCHED_QOS, RELIABLE_QOS, SENSOR_DATA_QOS, TOPIC_QOS, qos_for_topic
+from avplug_msgs_py.qos import EVENT_LOG_QOS, LATCHED_QOS, RELIABLE_QOS, SENSOR_DATA_QOS, TOPIC_QOS, qos_for_topic
 from avplug_msgs_py.stamps import ns_to_stamp, stamp_to_ns, to_stamp
 from avplug_msgs_py.status import json_to_string_msg, string_msg_to_json
 
@@ -68,7 +68,11 @@ def test_codec_qos_per_topic():
     assert qos_for_topic(names.DEPTH_IMAGE_TOPIC) is SENSOR_DATA_QOS
     assert qos_for_topic(names.POINTS_TOPIC) is SENSOR_DATA_QOS
     assert qos_for_topic(names.SUPPORT_PLANE_TOPIC) is LATCHED_QOS
-    assert qos_for_topic(names.EXECUTIVE_STATUS_TOPIC) is LATCHED_QOS
+    # the status streams keep an episode's events for a late recorder; latched, so a depth-1 latched reader matches
+    for topic in (names.EXECUTIVE_STATUS_TOPIC, names.PLANNER_STATUS_TOPIC):
+        q = qos_for_topic(topic)
+        assert q is EVENT_LOG_QOS
+        assert (q.reliability, q.durability, q.depth) == (LATCHED_QOS.reliability, LATCHED_QOS.durability, 100)
     assert all(t.startswith('/') for t in TOPIC_QOS)
     with pytest.raises(KeyError, match='/not/a/topic'):
         qos_for_topic('/not/a/topic')

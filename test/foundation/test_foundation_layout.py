@@ -272,6 +272,20 @@ def test_docker_run_lines_give_fastdds_its_shared_memory():
         assert int(m.group(1)) * units[m.group(2)] >= 4 * segment, f'{name}: --shm-size too small for the profile'
 
 
+def test_fastdds_profile_parses_and_waits_for_service_clients():
+    """Fast DDS parses the whole profile: an XML error drops the file's profiles and is only logged, so the graph
+    would silently fall back to UDP fragments. Services' response writers wait seconds, not Fast DDS's 100 ms, for
+    a client's reader to be matched (see the file)."""
+    profile = ROOT / 'avplug_msgs_py' / 'avplug_msgs_py' / 'config' / 'fastdds_large_data.xml'
+    service = ET.parse(profile).getroot().find(".//{*}data_writer[@profile_name='service']")
+    assert service is not None and int(service.find('.//{*}max_blocking_time/{*}sec').text) >= 1
+    code = 'import rclpy; rclpy.init(); n = rclpy.create_node("profile_check"); n.destroy_node(); rclpy.shutdown()'
+    proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=60,
+                          env=dict(os.environ, FASTRTPS_DEFAULT_PROFILES_FILE=str(profile)))
+    assert proc.returncode == 0, proc.stderr
+    assert 'XMLPARSER' not in proc.stdout + proc.stderr, proc.stderr
+
+
 def test_dockerignore_keeps_local_state_out_of_the_build_context():
     path = ROOT / '.dockerignore'
     assert path.is_file()

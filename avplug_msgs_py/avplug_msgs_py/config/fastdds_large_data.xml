@@ -29,4 +29,20 @@
       <useBuiltinTransports>false</useBuiltinTransports>
     </rtps>
   </participant>
+  <!--
+    Every service's response writer (rmw_fastrtps loads the profile named "service" for it, ros2/rmw_fastrtps#704).
+    Before a response goes out, rmw_fastrtps waits up to this writer's max_blocking_time for the client's response
+    reader to be matched: a client may call as soon as it sees the server, while the server has not yet discovered
+    the client's reader. Fast DDS's default of 100 ms lost an answer on a loaded machine ("failed to send response
+    (timeout): client will not receive response"; the caller waited out its timeout). 5 s: ~50x that wait.
+  -->
+  <data_writer profile_name="service">
+    <qos>
+      <reliability>
+        <max_blocking_time>
+          <sec>5</sec>
+        </max_blocking_time>
+      </reliability>
+    </qos>
+  </data_writer>
 </profiles>
