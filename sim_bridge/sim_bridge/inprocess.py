@@ -313,6 +313,7 @@ def run_rollouts(cfgs: list[RolloutConfig | dict], catch: bool = False) -> list[
             raise ValueError(f'run_rollouts: the configs of one group differ in {differ}')
     from avplug_nodes.core.suction_grasp import SuctionGraspParams
     from sim_bridge.grasp_oracle import SimGraspOracle
+    from sim_bridge.sensing import SensingParams
     from sim_bridge.world import SceneConfig, SimWorld  # SceneConfig is re-exported there
 
     base = valid[0]
@@ -329,8 +330,10 @@ def run_rollouts(cfgs: list[RolloutConfig | dict], catch: bool = False) -> list[
         checkpoint, initial_view, setup_error = None, None, None
         try:
             if world.scene.settled:
-                # the robot-side planner knows its workcell (core.workcell), as the graph's does (run_graph.sh)
-                grasp_kwargs = {'workcell': world.scene.scene_kind, **base.grasp_params}
+                # the robot-side planner knows its workcell (core.workcell), as the graph's does (run_graph.sh), and,
+                # with the realistic sensor, that sensor's near limit, as one configures it for a real camera
+                near = {'sensor_near_m': SensingParams().near_m} if base.sensing == 'realistic' else {}
+                grasp_kwargs = {'workcell': world.scene.scene_kind, **near, **base.grasp_params}
                 oracle = SimGraspOracle(world, base.oracle, planarity=SuctionGraspParams(**grasp_kwargs))
                 if base.initial_view is not None:
                     initial_view = View.from_arrays(base.initial_view['position'],

@@ -167,3 +167,49 @@ def test_grasp_map_voxel_blocks_are_the_voxel_centres_and_sweeps_agree():
             a = g.sweep_first_touch(blocks, T, d, 0.05, grow_m=grow) >= 0
             b_ = g.sweep_first_touch(generic, T, d, 0.05, grow_m=grow) >= 0
             assert a == b_
+
+
+def _with_holes(frame, holes: np.ndarray):
+    import dataclasses
+
+    depth = np.where(np.isfinite(frame.depth_m), frame.depth_m, 1.0).astype(np.float32)  # a floor 1 m down
+    depth[holes] = np.nan
+    return dataclasses.replace(frame, depth_m=depth)
+
+
+def test_grasp_no_return_points_lie_on_the_rays_of_blobs_only(frame):
+    from avplug_nodes.core.suction_grasp import no_return_points
+
+    holes = np.zeros(frame.depth_m.shape, dtype=bool)
+    holes[40:200, 40:200] = True  # a blob: a surface too close to return
+    holes[300:, 600:610] = True  # a 10 px band, as a projector shadow leaves
+    K = frame.intrinsics
+    pts = no_return_points(_with_holes(frame, holes).depth_m, K, 0.35, 0.125, 25.0, 2, 0.01)
+    assert len(pts) and np.all((pts[:, 2] >= 0.125 - 1e-9) & (pts[:, 2] <= 0.35 + 1e-9))
+    u = pts[:, 0] / pts[:, 2] * K.fx + K.cx
+    v = pts[:, 1] / pts[:, 2] * K.fy + K.cy
+    assert np.all((u > 40 + 25) & (u < 200 - 25) & (v > 40 + 25) & (v < 200 - 25))  # the blob's inside only
+    no_holes = _with_holes(frame, np.zeros_like(holes)).depth_m
+    assert len(no_return_points(no_holes, K, 0.35, 0.125, 25.0, 2, 0.01)) == 0  # no holes, no points
+    assert len(no_return_points(_with_holes(frame, holes).depth_m, K, 0.1, 0.125, 25.0, 2, 0.01)) == 0
+
+
+def test_grasp_a_surface_too_close_to_return_blocks_unless_the_map_knows_it_free(frame):
+    """Nothing returns around the box (a surface nearer than the sensor's near limit hides it all): with the
+    sensor's near limit set the planner does not send the tool through that blind space; a thin band does not
+    count; space the map knows free does not block either."""
+    mask = frame.target_mask_gt
+    vs, us = np.nonzero(mask)
+    holes = np.ones(mask.shape, dtype=bool)
+    holes[vs.min() - 30:vs.max() + 31, us.min() - 30:us.max() + 31] = False
+    blind = _with_holes(frame, holes)
+    assert _plan(blind)[0].status == 'ok'  # off by default: holes are no obstacles
+    r, cands = _plan(blind, sensor_near_m=0.35)
+    assert r.status == 'no_grasp' and r.rejections.get('approach_blocked_no_return', 0) > 0, r.rejections
+    assert 'approach_blocked_no_return' in {CANDIDATE_CODES[c] for c in cands.code}
+    band = np.zeros(mask.shape, dtype=bool)
+    band[vs.min():vs.max() + 1, us.min() - 12:us.min() - 2] = True  # a shadow-like band beside the box
+    assert _plan(_with_holes(frame, band), sensor_near_m=0.35)[0].status == 'ok'
+    occ, states = _free_map()
+    free = OccupancyMap.from_states(states, occ.origin_m, occ.resolution_m)
+    assert _plan(blind, free, sensor_near_m=0.35)[0].status == 'ok'

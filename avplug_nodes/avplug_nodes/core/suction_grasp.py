@@ -59,12 +59,16 @@ WORLD_UP = np.array([0.0, 0.0, 1.0])
 
 # rejection reasons, in the order the pipeline applies them (GraspPlanResult.rejections keys)
 MAP_REJECTIONS = ('approach_blocked_workcell', 'approach_blocked_occupied', 'approach_blocked_unknown',
-                  'lift_blocked_workcell', 'lift_blocked_occupied', 'lift_blocked_unknown')  # step 5, in this order
+                  'approach_blocked_no_return', 'lift_blocked_workcell', 'lift_blocked_occupied',
+                  'lift_blocked_unknown', 'lift_blocked_no_return')  # step 5, in this order
 REJECTION_REASONS = ('no_normal', 'normal_angle', 'ring_off_target', 'approach_angle', 'low_quality', 'collision',
                      *MAP_REJECTIONS, 'outranked')
+_NO_RETURN_REJECTIONS = ('approach_blocked_no_return', 'lift_blocked_no_return')
 
-# per-candidate status codes of GraspCandidates.code: index into CANDIDATE_CODES
-CANDIDATE_CODES = ('chosen',) + REJECTION_REASONS
+# per-candidate status codes of GraspCandidates.code: index into CANDIDATE_CODES (on the wire: the reasons added
+# later come last, so the codes of older bags keep their meaning)
+CANDIDATE_CODES = (('chosen',) + tuple(r for r in REJECTION_REASONS if r not in _NO_RETURN_REJECTIONS)
+                   + _NO_RETURN_REJECTIONS)
 
 
 @dataclass(frozen=True)
@@ -275,6 +279,15 @@ class SuctionGraspParams:
     map_margin_m: float = param(0.005, 'a map voxel blocks when its centre lies inside the gripper shrunk by this '
                                        'much plus half a voxel edge (m): a voxel only says that its cube holds a '
                                        'surface somewhere, so one the sweep grazes does not block', low=0.0)
+    sensor_near_m: float = param(0.0, "the depth sensor's near limit (m; Fetch's Primesense Carmine 1.09: 0.35): a "
+                                      "surface closer than this returns nothing, so the rays of large no-return "
+                                      "regions are obstacles from the tool's lip out to this depth; 0 = off",
+                                 low=0.0)
+    no_return_blob_px: float = param(25.0, "sensor_near_m: only no-return pixels farther than this from every return "
+                                           "count (projector shadows and grazing-angle dropouts are bands along a "
+                                           "return's edge; a surface too close leaves a blob; px)", low=0.0)
+    no_return_step_m: float = param(0.01, 'sensor_near_m: depth step of the obstacle points along those rays (m)',
+                                    low=0.0, low_open=True)
     workcell: str = param('none', "the robot's known fixed surroundings (core.workcell): their faces are obstacles "
                                   "of the approach and the lift", choices=('none', 'tabletop', 'counter',
                                                                            'physical_counter'))
@@ -575,6 +588,37 @@ def _dilate(mask: np.ndarray, k: int) -> np.ndarray:
     return out
 
 
+def no_return_points(depth_m: np.ndarray, intrinsics: CameraIntrinsics, near_m: float, start_m: float,
+                     blob_px: float, stride_px: int, step_m: float) -> np.ndarray:
+    """(N, 3) camera-frame obstacle points (metres, optical frame) where the depth sensor may be blind: along the
+    ray of every ``stride_px``-th pixel without a return that lies farther than ``blob_px`` from every pixel with
+    one, at depths ``start_m``, ``start_m + step_m``, ... up to ``near_m``.
+
+    A structured-light sensor returns nothing for a surface nearer than its near limit (the Carmine 1.09: 0.35 m),
+    so a standing object whose top comes that close to the wrist camera is a hole in the image, and neither the
+    cloud nor the map (no ray carves it) holds it: the tool ran into such flashlight tops in realistic-sensing
+    rollouts. Projector shadows and grazing-angle dropouts also return nothing, but as bands along the edge of a
+    surface that did return; a surface too close leaves a blob, whose inside is far from any return."""
+    import cv2
+
+    depth = np.asarray(depth_m, dtype=np.float32)
+    with np.errstate(invalid='ignore'):
+        missing = ~(np.isfinite(depth) & (depth > 0.0))
+    if not missing.any() or near_m <= start_m:
+        return np.zeros((0, 3))
+    # distance (px) of each pixel without a return to the nearest one with a return (0 on returns)
+    dist = cv2.distanceTransform(missing.astype(np.uint8), cv2.DIST_L2, 5)
+    blind = dist[::stride_px, ::stride_px] > blob_px
+    vs, us = np.nonzero(blind)
+    if vs.size == 0:
+        return np.zeros((0, 3))
+    x = (us * stride_px - intrinsics.cx) / intrinsics.fx
+    y = (vs * stride_px - intrinsics.cy) / intrinsics.fy
+    z = np.arange(start_m, near_m + 0.5 * step_m, step_m)
+    return np.stack([np.multiply.outer(x, z), np.multiply.outer(y, z),
+                     np.broadcast_to(z, (x.size, z.size))], axis=-1).reshape(-1, 3)
+
+
 def _map_obstacle_blocks(occupancy, gripper: GripperModel, contacts_world: np.ndarray, camera_m: np.ndarray,
                          p: 'SuctionGraspParams', target_points_world: np.ndarray):
     """(occupied, occupied without the target's voxels, unknown obstacles, resolution) of the map, as voxel-centre
@@ -626,6 +670,9 @@ class MapSweeps:
       i.e. the unseen side of what was seen, such as the back of an occluder, or none) block the same way. During
       the approach, unknown voxels behind the
       camera's image plane do not count: the wrist holding the camera is there.
+    * **No return** (``sensor_near_m`` > 0): the points of ``no_return_points`` (rays of large holes in the depth
+      image, from the tool's lip out to the sensor's near limit) block like cloud points, outside the contact patch,
+      except where the map (when given) knows the space free.
     * Voxels within the contact patch radius plus half a voxel diagonal of the contact never count (the patch the
       cup seals on, and the voxels the target's own surface falls in).
     * The approach is swept from where the tool is at the view (camera at the view pose, the lip ``cup_length_m`` +
@@ -646,6 +693,7 @@ class MapSweeps:
     occupied: PointBlocks
     occupied_lift: PointBlocks
     unknown: PointBlocks
+    no_return: PointBlocks
     camera_halfspace: tuple
     patch_radius_m: float
     exclude_radius_m: float
@@ -654,8 +702,10 @@ class MapSweeps:
     @staticmethod
     def build(occupancy, gripper: GripperModel, contacts_world: np.ndarray, Rs_world: np.ndarray,
               standoffs: np.ndarray, p: 'SuctionGraspParams', T_world_camera: np.ndarray,
-              target_points_world: np.ndarray, workcell: Optional[PointBlocks]) -> 'MapSweeps':
-        """The obstacle sets for these candidates (occupancy None: the workcell only)."""
+              target_points_world: np.ndarray, workcell: Optional[PointBlocks],
+              no_return_world: Optional[np.ndarray] = None) -> 'MapSweeps':
+        """The obstacle sets for these candidates (occupancy None: the workcell only; ``no_return_world``: the
+        points of ``no_return_points`` in the world, or None)."""
         T_wc = np.asarray(T_world_camera, dtype=np.float64)
         cam, n_cam = T_wc[:3, 3], T_wc[:3, 2]
         R_t = np.transpose(Rs_world, (0, 2, 1))
@@ -669,9 +719,11 @@ class MapSweeps:
         # of it: the approach the robot really sweeps starts there (the cloud check starts at the camera, harmless
         # for points, which are never behind it; for known faces and voxels it would test where the robot is now)
         approach_m = np.maximum(np.asarray(standoffs, dtype=np.float64) - gripper.lip_ahead_of_camera_m, 0.0)
+        no_return = (empty if no_return_world is None or len(no_return_world) == 0
+                     else PointBlocks.build(np.asarray(no_return_world, dtype=np.float64)))
         return MapSweeps(gripper, contacts_world, Rs_world, np.ascontiguousarray(approach_m),
                          np.ascontiguousarray(R_t @ WORLD_UP), float(p.extraction_m),
-                         workcell if workcell is not None else empty, occupied, occupied_lift, unknown,
+                         workcell if workcell is not None else empty, occupied, occupied_lift, unknown, no_return,
                          (n_cam, float(n_cam @ cam)), float(p.contact_patch_radius_m),
                          float(p.contact_patch_radius_m) + 0.5 * np.sqrt(3.0) * res,
                          float(p.map_margin_m) + 0.5 * res)
@@ -692,16 +744,21 @@ class MapSweeps:
                    -self.voxel_shrink_m, None, 'approach'),
                   ('approach_blocked_unknown', self.unknown, (0.0, 0.0, -1.0), self.standoffs[j],
                    -self.voxel_shrink_m, self.camera_halfspace, 'approach'),
+                  ('approach_blocked_no_return', self.no_return, (0.0, 0.0, -1.0), self.standoffs[j], 0.0, None,
+                   'approach'),
                   ('lift_blocked_workcell', self.workcell, self.lift_dirs_tool[j], self.extraction_m, 0.0, None,
                    'lift'),
                   ('lift_blocked_occupied', self.occupied_lift, self.lift_dirs_tool[j], self.extraction_m,
                    -self.voxel_shrink_m, None, 'lift'),
                   ('lift_blocked_unknown', self.unknown, self.lift_dirs_tool[j], self.extraction_m,
-                   -self.voxel_shrink_m, None, 'lift'))
+                   -self.voxel_shrink_m, None, 'lift'),
+                  ('lift_blocked_no_return', self.no_return, self.lift_dirs_tool[j], self.extraction_m, 0.0, None,
+                   'lift'))
         for reason, blocks, direction, length, grow, keep, phase in checks:
             if len(blocks.points) == 0 or length <= 0.0:
                 continue
-            patch = self.patch_radius_m if blocks is self.workcell else self.exclude_radius_m
+            exact = blocks is self.workcell or blocks is self.no_return  # surface points, not voxel centres
+            patch = self.patch_radius_m if exact else self.exclude_radius_m
             hit = self.gripper.sweep_first_touch(blocks, T, direction, float(length), c, patch, grow, keep)
             if hit >= 0:
                 return reason, blocks.points[hit].copy(), phase
@@ -714,8 +771,9 @@ class MapSweeps:
         if idx.size == 0:
             return np.zeros(0, dtype=bool)
         phase = reason.split('_', 1)[0]
-        grow = 0.0 if reason.endswith('workcell') else -self.voxel_shrink_m
-        patch = self.patch_radius_m if reason.endswith('workcell') else self.exclude_radius_m
+        exact = reason.endswith(('workcell', 'no_return'))  # surface points, not voxel centres
+        grow = 0.0 if exact else -self.voxel_shrink_m
+        patch = self.patch_radius_m if exact else self.exclude_radius_m
         shapes = _grown_shapes(self.gripper, grow)
         if phase == 'approach':
             dirs = np.tile(np.array([0.0, 0.0, -1.0]), (idx.size, 1))
@@ -891,9 +949,18 @@ class SuctionGraspPlanner:
         # the ranked candidates' tool frames, once: every cloud re-scan after a map rejection and the map checks
         # use slices of them
         frames = self._tool_frames(contact_cam[order], approach_cam[order]) if order.size else None
-        if p.check_collisions and order.size and (use_map or p.workcell != 'none'):
+        no_return_world = None
+        if p.check_collisions and order.size and p.sensor_near_m > 0.0:
+            no_return_world = no_return_points(depth, intrinsics, p.sensor_near_m, self._gripper.lip_ahead_of_camera_m,
+                                               p.no_return_blob_px, int(p.collision_stride_px),
+                                               p.no_return_step_m) @ R_wc.T + t_wc
+            if use_map and len(no_return_world):  # space a ray (of this view or an earlier one) crossed is known free
+                from avplug_nodes.core.occupancy_map import FREE
+
+                no_return_world = no_return_world[occupancy.states(no_return_world) != FREE]
+        if p.check_collisions and order.size and (use_map or p.workcell != 'none' or no_return_world is not None):
             sweeps = self._map_sweeps(occupancy if use_map else None, T, contact_cam[order], approach_cam[order],
-                                      P[V].astype(np.float64) @ R_wc.T + t_wc, frames)
+                                      P[V].astype(np.float64) @ R_wc.T + t_wc, frames, no_return_world)
         chosen = -1
         remaining = np.arange(order.size)  # positions in ``order`` still to check, best first
         while remaining.size:
@@ -976,7 +1043,8 @@ class SuctionGraspPlanner:
 
     def _map_sweeps(self, occupancy, T_world_camera: np.ndarray, contacts_cam: np.ndarray,
                     approaches_cam: np.ndarray, target_points_world: np.ndarray,
-                    frames: Optional[tuple[np.ndarray, np.ndarray]] = None) -> 'MapSweeps':
+                    frames: Optional[tuple[np.ndarray, np.ndarray]] = None,
+                    no_return_world: Optional[np.ndarray] = None) -> 'MapSweeps':
         """The step-5 checks of these (ranked) candidates against ``occupancy`` (see ``MapSweeps``); ``frames``:
         their ``_tool_frames`` when already computed."""
         p = self.params
@@ -985,7 +1053,7 @@ class SuctionGraspPlanner:
         Rs_world = np.ascontiguousarray(np.einsum('ij,mjk->mik', R_wc, Rs))
         contacts_world = np.ascontiguousarray(contacts_cam @ R_wc.T + t_wc)
         return MapSweeps.build(occupancy, self._gripper, contacts_world, Rs_world, standoffs, p, T_world_camera,
-                               target_points_world, self._workcell)
+                               target_points_world, self._workcell, no_return_world)
 
     def _first_free(self, contacts_cam: np.ndarray, approaches_cam: np.ndarray, scene: dict,
                     frames: Optional[tuple[np.ndarray, np.ndarray]] = None) -> int:
