@@ -79,42 +79,32 @@ def pytest_report_header(config):
 # Scheduling over xdist workers (``make test``: ``--dist loadgroup --no-loadscope-reorder``). Each test file is one
 # unit that runs on one worker (its module fixtures are built once), except the files in ``SPREAD_FILES``, whose tests
 # are units of their own (independent trials, no costly module fixture); units go out in this order: the longest
-# first (LPT), so the two workers finish together instead of one idling while the other runs a long unit.
-# Seconds: two-worker fresh-clone runs, 2026-12-18 (``--durations``); a file not listed is short and keeps its
-# collection order.
+# first (LPT), so the two workers finish together instead of one idling while the other runs the stress test.
+# Seconds: a two-worker fresh-clone run, 2026-12-17; a file not listed is short and keeps its collection order.
 LONG_FILES_S = {
-    'test/graph/test_graph_episode.py': 140, 'test/reliability/test_reliability_faults.py': 100,
-    'test/bench/test_bench_rollouts.py': 75, 'test/graph/test_graph_ros2_mode.py': 50,
-    'test/sim/test_sim_target_plumbing.py': 45, 'test/bench/test_bench_sensing_arm.py': 40,
-    'test/bags/test_bag_sim_time.py': 30, 'test/graph/test_graph_executive_fake.py': 27,
-    'test/live/test_live_foxglove.py': 27, 'test/bench/test_bench_planner_param.py': 23,
-    'test/sim/test_sim_node.py': 23,
+    'test/reliability/test_reliability_shutdown_stress.py': 225, 'test/bench/test_bench_rollouts.py': 111,
+    'test/reliability/test_reliability_faults.py': 102, 'test/graph/test_graph_episode.py': 101,
+    'test/sim/test_sim_target_plumbing.py': 56, 'test/graph/test_graph_ros2_mode.py': 48,
+    'test/bench/test_bench_sensing_arm.py': 40, 'test/bags/test_bag_sim_time.py': 30,
+    'test/graph/test_graph_executive_fake.py': 27, 'test/live/test_live_foxglove.py': 27,
+    'test/bench/test_bench_planner_param.py': 23, 'test/sim/test_sim_node.py': 23,
 }
-# the stress test's units, one executable's 20 trials each, by test id (the launcher's graph trials are the longest)
-SPREAD_FILES = {'test/reliability/test_reliability_shutdown_stress.py': {
-    'launcher': 92, 'sim_bridge': 30, 'view_planner': 25, 'avplug_live': 18, 'avplug-bag record': 14,
-    'avplug-bag play': 13, 'suction_grasp_planner': 12, 'octree_mapper': 11, 'avplug-report': 10,
-    'target_detector': 10, 'arm_executive': 9}}
-SPREAD_DEFAULT_S = 10.0  # a unit of a spread file not listed
+SPREAD_FILES = {'test/reliability/test_reliability_shutdown_stress.py'}  # one executable's 20 trials per unit
 
 
 def _test_file(item) -> str:
     return item.nodeid.split('::', 1)[0]
 
 
-def _test_id(item) -> str:
-    """The parametrization id of a test ('launcher' for ``test_x[launcher]``), '' for none."""
-    name = item.nodeid.split('::')[-1]
-    return name[name.index('[') + 1:-1] if name.endswith(']') and '[' in name else ''
-
-
-@pytest.hookimpl(tryfirst=True)  # marks in place before xdist reads them (at the end of collection)
+@pytest.hookimpl(tryfirst=True)  # before xdist's own hook, which turns the xdist_group marks into units
 def pytest_collection_modifyitems(config, items):
+    per_file: dict[str, int] = {}
+    for item in items:
+        per_file[_test_file(item)] = per_file.get(_test_file(item), 0) + 1
+
     def cost(item) -> float:
         f = _test_file(item)
-        if f in SPREAD_FILES:
-            return SPREAD_FILES[f].get(_test_id(item), SPREAD_DEFAULT_S)
-        return LONG_FILES_S.get(f, 0.0)
+        return LONG_FILES_S.get(f, 0.0) / (per_file[f] if f in SPREAD_FILES else 1)
 
     items.sort(key=lambda i: -cost(i))  # stable: within a file, and among the short files, collection order
     for item in items:
