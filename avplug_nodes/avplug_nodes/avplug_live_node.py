@@ -30,7 +30,8 @@ A race in foxglove-sdk 0.30.3, worked around: a channel advertised while a clien
 client only after its advertisement is sent, so a client that subscribes at once (a loaded machine; 1-2 of 40 here)
 is refused with 'Unknown channel ID'. The topics already on the graph at start become channels before the server
 accepts clients (``startup_wait_s``); a channel advertised later that has no subscriber ``READVERTISE_S`` after is
-advertised once more under a new id, and a refused client subscribes to that one.
+advertised once more under a new id, and a refused client subscribes to that one (again, up to
+``READVERTISE_TRIES`` times: an advertisement can lose the race again).
 """
 from __future__ import annotations
 
@@ -60,6 +61,9 @@ READER_DEPTH = 5  # a live view wants the newest messages, not a backlog of 3.7 
 STATIC_RESEND_S = 1.0  # the fixed frames, again, while a client listens (one that joins later gets them too)
 GRAPH_SETTLED_S = 0.5  # at start: the graph's topics are taken as discovered once unchanged this long
 READVERTISE_S = 1.0  # a channel advertised while clients may be connected, with no subscriber after this: once more
+# ... and again, up to this many times: each advertisement can lose the race (a fresh clone's client was refused
+# twice in a row for one channel on a loaded machine, 1-2 in 40 once)
+READVERTISE_TRIES = 5
 
 
 @dataclass(frozen=True)
@@ -108,6 +112,7 @@ class _Topic:
     sub: object = None
     latched: bool = False
     recheck_at: Optional[float] = None  # monotonic s: advertised while clients may be connected (see _recheck)
+    readvertise_left: int = READVERTISE_TRIES
 
 
 class _SubscribeListener(ServerListener):
@@ -231,13 +236,16 @@ class AvplugLiveNode(Node):
 
     def _recheck(self, entry: _Topic) -> None:
         """A channel advertised while the server runs, that no client subscribed to since: advertised once more
-        under a new id (the module docstring's known limit: a client refused with 'Unknown channel ID' subscribes
-        again to the new advertisement; one that did not want it sees the topic once more)."""
+        under a new id, and checked again ``READVERTISE_S`` later, at most ``READVERTISE_TRIES`` times (the module
+        docstring's known limit: a client refused with 'Unknown channel ID' subscribes again to the new
+        advertisement; one that did not want it sees the topic that many times more)."""
         entry.recheck_at = None
-        if entry.channel is None or entry.channel.has_sinks():
+        if entry.channel is None or entry.channel.has_sinks() or entry.readvertise_left <= 0:
             return
         entry.channel.close()
         entry.channel = self._make_channel(entry.name, entry.type_name)
+        entry.readvertise_left -= 1
+        entry.recheck_at = time.monotonic() + READVERTISE_S
 
     def _wanted(self, entry: _Topic) -> bool:
         if entry.channel is not None and entry.channel.has_sinks():

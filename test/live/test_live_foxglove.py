@@ -423,7 +423,7 @@ def test_live_rate_limit_and_no_subscription_without_a_client(node_processes, ro
 @pytest.mark.integration
 def test_live_picks_up_topics_that_appear_later(node_processes, ros_node):
     """A topic published after the live view (and its client) started is advertised and delivered; a late channel
-    nobody subscribed to is advertised exactly once more (the SDK race workaround), not again and again."""
+    nobody subscribed to is advertised again ``READVERTISE_TRIES`` times (the SDK race workaround), then no more."""
     from geometry_msgs.msg import PoseArray, PoseStamped
     from rclpy.serialization import deserialize_message
 
@@ -444,10 +444,14 @@ def test_live_picks_up_topics_that_appear_later(node_processes, ros_node):
                                    DATA_S), live.log_text()
         got = deserialize_message(client.messages(names.CHOSEN_VIEW_TOPIC)[0][1], PoseStamped)
         assert got.pose.position.z == pytest.approx(0.42)
-        assert ros_node.spin_until(lambda: client.advertised.count(names.CANDIDATE_VIEWS_TOPIC) >= 2, 20.0)
-        ros_node.spin_for(2.0)
-        assert client.advertised.count(names.CANDIDATE_VIEWS_TOPIC) == 2, client.advertised
-        assert client.advertised.count(names.CHOSEN_VIEW_TOPIC) in (1, 2), client.advertised
+        from avplug_nodes.avplug_live_node import READVERTISE_S, READVERTISE_TRIES
+
+        most = 1 + READVERTISE_TRIES
+        assert ros_node.spin_until(lambda: client.advertised.count(names.CANDIDATE_VIEWS_TOPIC) >= most,
+                                   20.0 + 10 * most * READVERTISE_S), client.advertised
+        ros_node.spin_for(3.0 * READVERTISE_S)
+        assert client.advertised.count(names.CANDIDATE_VIEWS_TOPIC) == most, client.advertised
+        assert 1 <= client.advertised.count(names.CHOSEN_VIEW_TOPIC) <= most, client.advertised
     finally:
         client.close()
     assert live.stop(timeout_s=20.0) == 0
