@@ -308,11 +308,14 @@ if [ "$BAG" = 1 ] && [ -z "$INTERRUPTED" ]; then
   # the executive starts once the recorder hears the camera (avplug_msgs_py.names, CONTRACT.md): a slow recorder
   # (the machine loaded, sim_bridge the last to advertise) otherwise missed an episode's first frames on sim time
   RECORDER_WAIT_S=90
+  CAMERA_TOPICS="$("$PY" -c 'from avplug_msgs_py import names as n
+print(n.COLOR_IMAGE_TOPIC, n.DEPTH_IMAGE_TOPIC, n.DEPTH_CAMERA_INFO_TOPIC, n.CAMERA_POSE_TOPIC)' 2>/dev/null)" ||
+    echo "run_graph.sh: avplug_msgs_py.names not importable; not waiting for the recorder" >&2
   for ((i = 0; i < RECORDER_WAIT_S * 10; i++)); do
-    [ -z "$INTERRUPTED" ] && [ -n "${PIDS[bag_record]:-}" ] && kill -0 "${PIDS[bag_record]}" 2>/dev/null || break
+    [ -z "$INTERRUPTED" ] && [ -n "$CAMERA_TOPICS" ] && [ -n "${PIDS[bag_record]:-}" ] &&
+      kill -0 "${PIDS[bag_record]}" 2>/dev/null || break
     missing=0
-    for topic in /wrist_camera/color/image_raw /wrist_camera/depth/image_raw /wrist_camera/depth/camera_info \
-                 /wrist_camera/pose; do
+    for topic in $CAMERA_TOPICS; do
       grep -q "matched $topic\$" "$OUT/logs/bag_record.log" 2>/dev/null || { missing=1; break; }
     done
     [ "$missing" = 0 ] && break
