@@ -3,8 +3,8 @@ cores' frozen dataclasses (``declare_params``), for every ``main()`` of the grap
 
 ``run_node(make_node, args, name=...)``:
 
-* ``rclpy.init`` (rclpy's signal handlers chain to ``avplug_nodes.shutdown``'s), then ``make_node()`` — both still
-  interruptible at once by SIGINT / SIGTERM (nothing is recorded yet, and a warm-up can take seconds).
+* ``rclpy.init`` (rclpy's signal handlers chain to ``avplug_nodes.shutdown``'s), then ``make_node()``: SIGINT /
+  SIGTERM here end the process at once with exit code 0 (nothing is recorded yet, and a warm-up can take seconds).
 * Then, inside ``shutdown.deferred()``, the node spins (``spin='single'`` / ``'multi'``, or a callable
   ``spin(node, executor)`` for a node with its own loop, e.g. the executive's episode or the bag recorder) until the
   context is shut down. A signal shuts the context down (rclpy) and only sets a flag here, so the spin returns or
@@ -176,11 +176,18 @@ def run_node(make_node: Callable[[], Any], args=None, *, name: str, spin: SpinSp
     node = None
     executor = None
     code: Optional[int] = 0
-    try:
+    stop_exceptions = (shutdown.ShutdownRequested, ExternalShutdownException, KeyboardInterrupt)
+    try:  # a signal here ends the process at once (shutdown: nothing is recorded yet)
         rclpy.init(args=args)  # Jazzy: returns None, no `with` form
         node = make_node()
-        with shutdown.deferred():
-            if not shutdown.requested():
+    except stop_exceptions:
+        shutdown.STATE.acknowledged = True  # first, and no call (shutdown._State)
+        code = 0
+    except Exception as exc:  # noqa: BLE001
+        code = _exit_code_after(exc, name)
+    with shutdown.deferred():  # spinning and the clean-up: a signal only records the request
+        try:
+            if node is not None and code == 0 and not shutdown.requested():
                 executor = (MultiThreadedExecutor(num_threads=num_threads, context=node.context) if spin == 'multi'
                             else SingleThreadedExecutor(context=node.context))
                 executor.add_node(node)
@@ -193,28 +200,32 @@ def run_node(make_node: Callable[[], Any], args=None, *, name: str, spin: SpinSp
                     # our own handler's record end the loop whatever rclpy's thread did
                     while not shutdown.requested() and rclpy.ok(context=node.context):
                         executor.spin_once(timeout_sec=SPIN_POLL_S)
-    except (shutdown.ShutdownRequested, ExternalShutdownException, KeyboardInterrupt):
-        shutdown.STATE.acknowledged = True  # first, and no call (shutdown._State): the stop has got through
-        code = 0
-    except ParameterError as exc:
-        print(f'{name}: {exc}', file=sys.stderr, flush=True)
-        code = 2
-    except Exception as exc:  # noqa: BLE001
-        if shutdown.requested():
-            code = 0  # a ROS call raced the shutdown: expected, not an error
-        elif _is_bad_ros_arguments(exc):  # before rclpy.ok(): an init that failed on its arguments is not ok either
-            print(f'{name}: bad --ros-args: {str(exc).splitlines()[0]}', file=sys.stderr, flush=True)
-            code = 2
-        elif not rclpy.ok():
-            code = 0  # the context went away under a ROS call: the stop, not an error
-        else:
-            traceback.print_exc()
-            code = 1
-    finally:
-        shutdown.STATE.acknowledged = True  # no re-raise into the clean-up (no call before it: shutdown._State)
-        with shutdown.deferred():
+        except stop_exceptions:
+            shutdown.STATE.acknowledged = True
+            code = 0
+        except Exception as exc:  # noqa: BLE001
+            code = _exit_code_after(exc, name)
+        finally:
             _clean_up(node, executor, on_exit, code)
     return shutdown.exit_code_for(code)
+
+
+def _exit_code_after(exc: Exception, name: str) -> int:
+    """The exit code for an exception out of building or spinning a node (module docstring)."""
+    import rclpy
+
+    if isinstance(exc, ParameterError):
+        print(f'{name}: {exc}', file=sys.stderr, flush=True)
+        return 2
+    if shutdown.requested():
+        return 0  # a ROS call raced the shutdown: expected, not an error
+    if _is_bad_ros_arguments(exc):  # before rclpy.ok(): an init that failed on its arguments is not ok either
+        print(f'{name}: bad --ros-args: {str(exc).splitlines()[0]}', file=sys.stderr, flush=True)
+        return 2
+    if not rclpy.ok():
+        return 0  # the context went away under a ROS call: the stop, not an error
+    traceback.print_exc()
+    return 1
 
 
 def _is_bad_ros_arguments(exc: Exception) -> bool:

@@ -7,24 +7,30 @@ exits 0 and loses nothing it already recorded. One pattern gives that to every e
   (``avplug_nodes.entry_points`` imports this module, and nothing heavy, before the node module). ``rclpy.init``
   later installs rclpy's own handlers, which shut the ROS context down (waking every executor) and then chain to
   this one, so the two cooperate instead of racing.
-* Before the ROS phase (imports, argument parsing, ``rclpy.init``, building the node and its warm-up, which record
-  nothing), the handler raises :class:`ShutdownRequested` at once, so a long warm-up does not delay the exit.
-  It is a ``BaseException``: library code's ``except Exception`` does not swallow it.
-* Inside ``deferred()`` (spinning, writing a bag or a result file) the handler only records the request; the code
-  there polls ``requested()`` (rclpy has shut the context down too, so waits wake up) and winds down in order. A
-  ROS call that fails because the context went away under it is expected then (``avplug_nodes.node_runner`` maps
-  it to a clean exit), never an error.
-* The handler raises once per signal and never inside ``deferred()``, so later signals (a launcher's SIGINT then
-  SIGTERM) never interrupt the clean-up. A raise that library code swallowed (an ``except ImportError`` around a C
-  extension's import, which pybind11 turns the exception into) is repeated after 5 s, then every 2 s, until it
-  gets through.
+* Outside ``deferred()`` (imports, argument parsing, ``rclpy.init``, building the node and its warm-up: phases that
+  record nothing) the handler **ends the process at once**, exit code 0 (standard streams flushed, then
+  ``os._exit``). It raises nothing into whatever library code the main thread is in. An earlier version raised an
+  exception there, and library code swallowed it: trimesh guards its optional imports with ``except BaseException``,
+  pybind11 turns it into an ``ImportError``. The process then ran on in a state nobody had planned, and one that
+  raised again into numba's lazy imports crashed with a segmentation fault a few seconds later (seen in
+  ``sim_bridge``, stopped 1–2 s into its start: 44 of 45 such stops were swallowed, one crashed).
+* Inside ``deferred()`` (spinning, writing a bag, a result or a cache file) the handler only records the request.
+  The code there polls ``requested()`` (rclpy has shut the context down too, so waits wake up) and winds down in
+  order. A ROS call that fails because the context went away under it is expected then (``avplug_nodes.node_runner``
+  maps it to a clean exit), never an error. Leaving the outermost block with a request pending ends the process
+  there (exit 0), as a signal outside would have.
+* Inside ``unwinding()`` (code that holds results in memory and must write them when stopped: the benchmark's
+  rollout loop) the handler raises :class:`ShutdownRequested` instead, once, so the caller's ``except`` keeps what
+  was done. It is a ``BaseException``: library code's ``except Exception`` does not swallow it. A raise that library
+  code did swallow is repeated after 5 s, then every 2 s, until it gets through. ``unwinding()`` sits inside a
+  ``deferred()`` block, so that what follows the ``except`` (the writing) is never cut short by a second signal.
 
-``run_main(module)`` is what the console scripts call: it imports the node's module (interruptible), runs its
-``main()``, and turns a shutdown request into exit code 0. The process then ends with ``os._exit(code)`` once its own
-clean-up and the ``atexit`` functions have run, without the interpreter's finalization: there Python puts SIGINT /
-SIGTERM back to their default action (a signal in that window would kill the process), and the C++ static
-destructors of libraries would get to decide the exit code (open3d's memory-leak check calls ``exit(1)`` when a stop
-interrupted one of its allocations).
+``run_main(module)`` is what the console scripts call: it imports the node's module, runs its ``main()``, and ends
+the process with its exit code (0 after a shutdown request) once its own clean-up and the ``atexit`` functions have
+run, with ``os._exit(code)`` and without the interpreter's finalization: there Python puts SIGINT / SIGTERM back to
+their default action (a signal in that window would kill the process), and the C++ static destructors of libraries
+would get to decide the exit code (open3d's memory-leak check calls ``exit(1)`` when a stop interrupted one of its
+allocations).
 """
 from __future__ import annotations
 
@@ -42,7 +48,7 @@ HANDLED_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
 class ShutdownRequested(BaseException):
-    """Raised (once) in the main thread when SIGINT / SIGTERM arrives outside ``deferred()``."""
+    """Raised (once) in the main thread when SIGINT / SIGTERM arrives inside ``unwinding()``."""
 
     def __init__(self, signum: int):
         super().__init__(f'shutdown requested by {signal.Signals(signum).name}')
@@ -54,6 +60,8 @@ class _State:
         self.signum: Optional[int] = None
         self.installed = False
         self.defer_depth = 0
+        # the defer_depth at each open unwinding() block (innermost last): at that depth a signal raises
+        self.unwind_at: list[int] = []
         self.raised = False
         self.event = threading.Event()  # set at the first signal: threads may wait on it
         self.callbacks: list[Callable[[], None]] = []
@@ -67,11 +75,32 @@ class _State:
 _STATE = _State()
 STATE = _STATE  # for ``STATE.acknowledged = True`` in the except clauses that catch ShutdownRequested
 
+_EXIT, _RECORD, _RAISE = 'exit', 'record', 'raise'
+
+
+def _mode() -> str:
+    """What a signal does now: end the process, only record the request, or raise ShutdownRequested."""
+    st = _STATE
+    if st.unwind_at and st.defer_depth == st.unwind_at[-1]:
+        return _RAISE
+    return _RECORD if st.defer_depth > 0 else _EXIT
+
+
+def _act_on_request() -> None:
+    """Carry out a recorded request as the current mode says (the handler, and the end of a deferred block)."""
+    st = _STATE
+    mode = _mode()
+    if mode == _EXIT:
+        _exit_at_once()
+    elif mode == _RAISE and not st.raised:
+        st.raised = True
+        _start_reraiser()
+        raise ShutdownRequested(st.signum)
+
 
 def _handler(signum: int, frame) -> None:
     st = _STATE
-    first = st.signum is None
-    if first:
+    if st.signum is None:
         st.signum = signum
         st.event.set()
         for cb in list(st.callbacks):
@@ -79,21 +108,28 @@ def _handler(signum: int, frame) -> None:
                 cb()
             except Exception:  # noqa: BLE001 — a broken hook must not stop the shutdown
                 pass
-    if st.defer_depth == 0 and not st.raised:
-        st.raised = True
-        _start_reraiser()
-        raise ShutdownRequested(signum)
+    _act_on_request()
 
 
-# A raised ShutdownRequested can be swallowed: a C extension's module init (pybind11) turns it into an ImportError,
-# and libraries guard optional imports with ``except ImportError`` or even ``except BaseException`` (trimesh does).
-# The stop would then be lost and the process run on (seen: sim_bridge, stopped 1.3 s into a cold start, still
-# building its node 20 s later). So while the program runs outside ``deferred()`` after the raise, the signal is
-# sent again ``RERAISE_AFTER_S`` later and then every ``RERAISE_PERIOD_S`` until the exception gets through
-# (``run_main`` then enters its exit path,
-# which is deferred for good; deferred code polls ``requested()`` and is not interrupted).
-RERAISE_AFTER_S = 5.0  # first repeat: a normal stop has unwound and exited long before (a repeat that lands in a
-RERAISE_PERIOD_S = 2.0  # library's native finalizer, e.g. llvmlite's __del__ during the unwinding, can crash it)
+def _exit_at_once() -> NoReturn:
+    """End the process now with exit code 0: outside ``deferred()`` nothing is being recorded. No ``atexit``
+    functions: they would run inside whatever library call the signal interrupted (multiprocessing's joins its
+    children, and could wait)."""
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except Exception:  # noqa: BLE001 — a closed pipe cannot be flushed; nothing is lost by skipping it
+            pass
+    os._exit(0)
+
+
+# Inside unwinding() a raised ShutdownRequested can be swallowed: a C extension's module init (pybind11) turns it into
+# an ImportError, and libraries guard optional imports with ``except ImportError`` or even ``except BaseException``
+# (trimesh does). The stop would then be lost and the loop run on. So while the program runs in raising mode after
+# the raise, the signal is sent again ``RERAISE_AFTER_S`` later and then every ``RERAISE_PERIOD_S`` until the
+# exception gets through (the catching ``except`` acknowledges it).
+RERAISE_AFTER_S = 5.0  # first repeat: a normal stop has unwound long before (a repeat that lands in a library's
+RERAISE_PERIOD_S = 2.0  # native finalizer, e.g. llvmlite's __del__ during the unwinding, can crash it)
 
 
 def _start_reraiser() -> None:
@@ -106,7 +142,7 @@ def _start_reraiser() -> None:
         time.sleep(RERAISE_AFTER_S - RERAISE_PERIOD_S)
         while not st.acknowledged:
             time.sleep(RERAISE_PERIOD_S)
-            if not st.acknowledged and st.defer_depth == 0 and st.signum is not None:
+            if not st.acknowledged and _mode() == _RAISE and st.signum is not None:
                 st.raised = False  # the last one was swallowed: raise again at the main thread's next bytecode
                 os.kill(os.getpid(), st.signum)
 
@@ -166,16 +202,30 @@ def on_request(callback: Callable[[], None]) -> None:
 @contextlib.contextmanager
 def deferred() -> Iterator[None]:
     """Inside: a signal only records the request (poll ``requested()``). Leaving the outermost block with a request
-    pending raises :class:`ShutdownRequested` there, unless it was delivered already."""
+    pending ends the process there (exit 0), or raises :class:`ShutdownRequested` inside ``unwinding()``."""
     st = _STATE
     st.defer_depth += 1
     try:
         yield
     finally:
         st.defer_depth -= 1
-    if st.defer_depth == 0 and st.signum is not None and not st.raised:
-        st.raised = True
-        raise ShutdownRequested(st.signum)
+    if st.signum is not None:
+        _act_on_request()
+
+
+@contextlib.contextmanager
+def unwinding() -> Iterator[None]:
+    """Main thread only. Inside: a signal raises :class:`ShutdownRequested` (once; repeated if library code swallows
+    it) for the caller to catch and keep what it holds. Use it inside a ``deferred()`` block, so that the code after
+    the catch is never cut short: ``with deferred(): try: with unwinding(): work() except ShutdownRequested: ...``."""
+    st = _STATE
+    st.unwind_at.append(st.defer_depth)
+    try:
+        if st.signum is not None:  # the request came before the block: the work does not start
+            _act_on_request()
+        yield
+    finally:
+        st.unwind_at.pop()
 
 
 def run_main(module: str, function: str = 'main', defer: bool = False) -> NoReturn:
@@ -185,7 +235,7 @@ def run_main(module: str, function: str = 'main', defer: bool = False) -> NoRetu
     its own start, e.g. the bag recorder, which always leaves a readable bag)."""
     install()
     if requested() and not defer:  # it came while the interpreter started (pending until install unblocked it);
-        _exit_now(0)                # a deferred program still finishes its own start (the recorder opens its bag)
+        _exit_at_once()            # a deferred program still finishes its own start (the recorder opens its bag)
     try:
         ctx = deferred() if defer else contextlib.nullcontext()
         with ctx:
@@ -196,14 +246,13 @@ def run_main(module: str, function: str = 'main', defer: bool = False) -> NoRetu
         code = 0
     except BaseException:
         _STATE.acknowledged = True
-        # a C extension's module init (pybind11) turns the ShutdownRequested raised inside it into
-        # "ImportError: initialization failed": after a request, any failure is the stop, not an error
+        # a failure after a request (a ROS call on a context that went away under it) is the stop, not an error
         if not requested():
             raise
         code = 0
     finally:
         _STATE.acknowledged = True
-        _STATE.defer_depth += 1  # from here on the handler never raises
+        _STATE.defer_depth += 1  # from here on the handler only records
     if requested() or code is None:
         code = 0
     _exit_now(int(code) if isinstance(code, int) else 1)
@@ -255,4 +304,4 @@ def _reset_for_tests() -> None:
 
 
 __all__ = ['ShutdownRequested', 'install', 'requested', 'signal_name', 'stop_event', 'on_request', 'deferred',
-           'run_main', 'exit_code_for', 'write_text_atomic', 'HANDLED_SIGNALS']
+           'unwinding', 'run_main', 'exit_code_for', 'write_text_atomic', 'HANDLED_SIGNALS']

@@ -94,6 +94,7 @@ import open3d as o3d
 import trimesh
 
 from avplug_msgs_py.camera_model import CameraIntrinsics
+from avplug_nodes import shutdown
 from avplug_nodes.core.mesh_cache import mesh_digest
 from avplug_nodes.core.types import SuctionGrasp
 
@@ -690,17 +691,18 @@ def _write_atomic(path: Path, grasps: OracleGrasps) -> None:
     arrays = {name: getattr(grasps, name) for name in OracleGrasps.ARRAY_FIELDS}
     arrays.update(mass_kg=np.float64(grasps.mass_kg), params_digest=np.array(grasps.params_digest),
                   key=np.array(grasps.key), format=np.int64(CACHE_FORMAT_VERSION))
-    fd, tmp = tempfile.mkstemp(prefix=path.name + '.', suffix='.tmp', dir=str(path.parent))
-    try:
-        with os.fdopen(fd, 'wb') as fh:
-            np.savez_compressed(fh, **arrays)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+    with shutdown.deferred():  # a stop meanwhile waits for the file (a stop outside deferred() ends the process)
+        fd, tmp = tempfile.mkstemp(prefix=path.name + '.', suffix='.tmp', dir=str(path.parent))
+        try:
+            with os.fdopen(fd, 'wb') as fh:
+                np.savez_compressed(fh, **arrays)
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+            raise
 
 
 class OracleCache:

@@ -52,7 +52,7 @@ from sim_bridge.seeding import STREAM_INITIAL_VIEW, STREAM_PLANNER, derived_rng
 DETECTORS = ('ground_truth', 'hsv')
 ORACLES = ('dexnet3', 'planarity')
 DEFAULT_ORACLE = 'dexnet3'  # the seed's simulation protocol
-INJECT_FAILURES = ('raise', 'move', 'exit')
+INJECT_FAILURES = ('raise', 'move', 'exit', 'sigint')
 
 
 class InjectedFailure(RuntimeError):
@@ -78,7 +78,8 @@ class RolloutConfig:
 
     inject_failure (TEST HOOK, never for figures): 'raise' raises InjectedFailure from run_rollout after the scene is
     built (a crash outside the episode loop), 'move' raises it from the IO's first move (the loop records it), 'exit'
-    hard-exits the process at the first move (a dying worker).
+    hard-exits the process at the first move (a dying worker), 'sigint' sends SIGINT at the first move to the process
+    that runs the benchmark (this one, or a worker's parent: a user's Ctrl-C in the middle of a rollout).
     """
 
     scene: str
@@ -220,6 +221,11 @@ class InProcessEpisodeIO:
             raise InjectedFailure(f'injected failure at move {self.moves} (test hook)')
         if self.inject_failure == 'exit':
             os._exit(86)  # test hook: a worker dying without a Python traceback
+        if self.inject_failure == 'sigint':  # test hook: Ctrl-C of the benchmark mid-rollout
+            import multiprocessing
+            import signal
+
+            os.kill(os.getpid() if multiprocessing.parent_process() is None else os.getppid(), signal.SIGINT)
         out = self.world.move_to(view)
         ok = bool(getattr(out, 'ok', getattr(out, 'success', out)))
         return MoveOutcome(ok=ok, reason='' if ok else str(getattr(out, 'reason', 'refused')))

@@ -139,3 +139,21 @@ def test_bench_a_policy_record_does_not_depend_on_the_others_in_its_scene_group(
     alone = run_rollouts([cfg('avplug')])
     assert grouped[1]['policy'] == 'avplug' and grouped[0]['policy'] == 'gridsearch'
     assert _strip_timing(grouped[1]) == _strip_timing(alone[0])
+
+
+def test_bench_stopped_mid_rollout_writes_what_it_finished_and_exits_0(tmp_path):
+    """Ctrl-C in the middle of a rollout (``--inject-failure 1:sigint``, in-process: the stop lands in the rollout's
+    own code): the benchmark exits 0 and results.json / table.md hold the rollout it finished, marked interrupted."""
+    from ros_helpers import console_script, default_signals
+
+    out = tmp_path / 'stopped'
+    proc = subprocess.run([console_script('avplug-bench'), 'rollouts', *ARGS[:-4], '--inject-failure', '1:sigint',
+                           '--probe-scenes', '0', '--jobs', '0', '--out', str(out)],
+                          capture_output=True, text=True, timeout=600, preexec_fn=default_signals)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    data = json.loads((out / 'results.json').read_text())
+    assert data['summary']['interrupted'] == 'SIGINT'
+    assert [r['index'] for r in data['rollouts']] == [0]
+    assert not str(data['rollouts'][0]['failure'] or '').startswith('crash')
+    assert 'Interrupted by SIGINT after 1 of 3 rollouts.' in (out / 'table.md').read_text()
+    assert not list(out.glob('.*.tmp'))

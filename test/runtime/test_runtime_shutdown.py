@@ -1,6 +1,7 @@
 """avplug_nodes.shutdown, in child processes (the handler replaces the interpreter's; pytest keeps its own): a
-signal outside ``deferred()`` stops at once, inside it only when the block ends, a failure caused by the stop is
-not an error, and every way out is exit code 0."""
+signal outside ``deferred()`` ends the process at once, inside it only when the block ends, inside ``unwinding()``
+it raises for the caller to keep what it holds (a failure caused by the stop is not an error), and every way out is
+exit code 0."""
 from __future__ import annotations
 
 import subprocess
@@ -22,7 +23,7 @@ def note(text):
 
 def main():
     mode = sys.argv[2]
-    if mode == 'raise':  # a long warm-up: the stop ends it at once
+    if mode == 'exit':  # a long warm-up: the stop ends it at once
         note('start')
         os.kill(os.getpid(), signal.SIGTERM)
         for _ in range(200):
@@ -36,29 +37,54 @@ def main():
             note('write finished, stop requested: %s' % shutdown.requested())
         note('not stopped')
         return 1
-    if mode == 'converted':  # a C extension turns the stop into another exception (pybind11's ImportError)
-        try:
-            os.kill(os.getpid(), signal.SIGTERM)
-            time.sleep(0.5)
-        except BaseException:
-            raise ImportError('initialization failed')
-        return 1
-    if mode == 'swallowed':  # library code swallows the stop (an optional import's except ImportError/BaseException)
+    if mode == 'swallowed':  # library code that would swallow a raise (an optional import's except BaseException)
         note('start')
         try:
             os.kill(os.getpid(), signal.SIGTERM)
             time.sleep(0.5)
         except BaseException:
             note('swallowed')
-        for _ in range(3000):  # a 30 s warm-up goes on as if nothing had happened
-            time.sleep(0.01)
         note('not stopped')
         return 1
-    if mode == 'second_signal':  # a second signal never interrupts the clean-up
-        try:
-            os.kill(os.getpid(), signal.SIGTERM)
-            time.sleep(0.5)
-        finally:
+    if mode == 'unwinding_converted':  # a C extension turns the raised stop into another exception (pybind11)
+        with shutdown.deferred():
+            try:
+                with shutdown.unwinding():
+                    try:
+                        os.kill(os.getpid(), signal.SIGTERM)
+                        time.sleep(0.5)
+                    except BaseException:
+                        raise ImportError('initialization failed')
+            except ImportError:
+                note('kept what was done')
+        note('not stopped')
+        return 1
+    if mode == 'unwinding_swallowed':  # inside unwinding(), a swallowed raise is repeated until it gets through
+        with shutdown.deferred():
+            try:
+                with shutdown.unwinding():
+                    note('start')
+                    try:
+                        os.kill(os.getpid(), signal.SIGTERM)
+                        time.sleep(0.5)
+                    except BaseException:
+                        note('swallowed')
+                    for _ in range(3000):  # a 30 s loop goes on as if nothing had happened
+                        time.sleep(0.01)
+                    note('not stopped')
+            except shutdown.ShutdownRequested:
+                shutdown.STATE.acknowledged = True
+                note('kept what was done')
+        note('not stopped after the block')
+        return 1
+    if mode == 'second_signal':  # a second signal never interrupts what follows the catch
+        with shutdown.deferred():
+            try:
+                with shutdown.unwinding():
+                    os.kill(os.getpid(), signal.SIGTERM)
+                    time.sleep(0.5)
+            except shutdown.ShutdownRequested:
+                shutdown.STATE.acknowledged = True
             os.kill(os.getpid(), signal.SIGINT)
             time.sleep(0.05)
             note('clean-up done')
@@ -90,30 +116,41 @@ def run(tmp_path):
 
 
 def test_runtime_a_signal_outside_deferred_stops_at_once_with_exit_0(run):
-    proc, text, _ = run('raise')
+    proc, text, _ = run('exit')
     assert proc.returncode == 0, proc.stderr
     assert text == 'start\n' and 'Traceback' not in proc.stderr
 
 
-def test_runtime_a_signal_inside_deferred_waits_for_the_block(run):
+def test_runtime_a_signal_inside_deferred_waits_for_the_block_then_stops(run):
     proc, text, _ = run('deferred')
     assert proc.returncode == 0, proc.stderr
-    assert text == 'write finished, stop requested: True\n'
+    assert text == 'write finished, stop requested: True\n'  # and the code after the block never ran
 
 
-def test_runtime_a_failure_caused_by_the_stop_is_not_an_error(run):
-    proc, text, _ = run('converted')
-    assert proc.returncode == 0 and 'Traceback' not in proc.stderr, proc.stderr
-
-
-def test_runtime_a_swallowed_stop_is_raised_again_until_it_gets_through(run):
-    """A ShutdownRequested that library code catches is raised again (after 5 s) until it reaches run_main: the
-    process exits 0 soon, not after its 30 s warm-up (seen: sim_bridge stopped during a cold start's imports)."""
-    t0 = time.monotonic()
+def test_runtime_a_stop_outside_deferred_raises_nothing_library_code_could_swallow(run):
+    """Outside deferred() the process ends at once: no exception goes into library code, which could swallow it
+    and run on in a state nobody planned (seen: trimesh's ``except BaseException`` during sim_bridge's imports,
+    then a segmentation fault in numba)."""
     proc, text, _ = run('swallowed')
     assert proc.returncode == 0 and 'Traceback' not in proc.stderr, proc.stderr
-    assert text == 'start\nswallowed\n'
-    assert time.monotonic() - t0 < 20.0  # the warm-up alone is 30 s; the repeat comes 5 s after the first raise
+    assert text == 'start\n'
+
+
+def test_runtime_inside_unwinding_a_converted_stop_is_not_an_error(run):
+    proc, text, _ = run('unwinding_converted')
+    assert proc.returncode == 0 and 'Traceback' not in proc.stderr, proc.stderr
+    assert text == 'kept what was done\n'
+
+
+def test_runtime_inside_unwinding_a_swallowed_stop_is_raised_again_until_it_gets_through(run):
+    """Inside unwinding() (the benchmark's rollout loop) a ShutdownRequested that library code catches is raised
+    again (after 5 s) until the caller's except gets it: the process keeps what it held and exits 0 soon, not after
+    its 30 s loop."""
+    t0 = time.monotonic()
+    proc, text, _ = run('unwinding_swallowed')
+    assert proc.returncode == 0 and 'Traceback' not in proc.stderr, proc.stderr
+    assert text == 'start\nswallowed\nkept what was done\n'
+    assert time.monotonic() - t0 < 20.0  # the loop alone is 30 s; the repeat comes 5 s after the first raise
 
 
 def test_runtime_a_second_signal_does_not_interrupt_the_clean_up(run):

@@ -35,9 +35,10 @@ checkpointed state (``inprocess.run_rollouts``), so the records (all but wall-cl
 Crashes: an exception inside a rollout is recorded as a failed record (``failure = "crash: <Type>: <message>"``);
 a worker process that dies (segfault, ``os._exit``) is recorded, for every config of its task, as ``failure =
 "crash: worker process died (exit code N)"`` and replaced; nothing is lost. Test hook: ``--inject-failure
-I[:raise|:move|:exit]`` makes rollout index I of every configuration raise after its scene is built (``raise``, the
-default), raise from its first move inside the episode loop (``move``), or hard-exit its worker process there
-(``exit``); it exists for the tests, never use it for figures.
+I[:raise|:move|:exit|:sigint]`` makes rollout index I of every configuration raise after its scene is built
+(``raise``, the default), raise from its first move inside the episode loop (``move``), hard-exit its worker process
+there (``exit``), or send the benchmark SIGINT there (``sigint``: a Ctrl-C mid-rollout, after which the benchmark
+writes what it finished and exits 0); it exists for the tests, never use it for figures.
 
 Planner parameters: ``--planner-param KEY=VALUE`` (repeatable) overrides one ``AvplugParams`` field for every
 rollout (e.g. ``occlusion_aware_gain=false`` for the seed's plain gain, ``target_views=false
@@ -74,7 +75,6 @@ DEFAULT_TARGET = 'a19_bulb'
 POLICIES = ('avplug', 'gridsearch', 'random', 'nbv')  # avplug_nodes.core.policies.POLICIES
 TABLE_POLICY_ORDER = ('gridsearch', 'random', 'nbv', 'avplug')
 ORACLES = ('dexnet3', 'planarity')
-INJECT_MODES = ('raise', 'move', 'exit')
 PROBE_STRIDE = 5  # default --probe-stride: every 5th lattice view is probed for the difficulty table
 
 
@@ -131,17 +131,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'check_map=false or workcell=none')
     parser.add_argument('--episode-param', action='append', default=[], metavar='KEY=VALUE',
                         help='an ExecutiveParams override (repeatable), e.g. resolution_partial_m=0.02')
-    parser.add_argument('--inject-failure', default=None, metavar='I[:raise|:move|:exit]',
+    parser.add_argument('--inject-failure', default=None, metavar='I[:raise|:move|:exit|:sigint]',
                         help='TEST HOOK: rollout index I of every config crashes (see the module docstring)')
 
 
 def _parse_inject(spec: Optional[str]) -> tuple[Optional[int], str]:
     if spec is None:
         return None, 'raise'
+    from sim_bridge.inprocess import INJECT_FAILURES
+
     index_text, _, mode = spec.partition(':')
     mode = mode or 'raise'
-    if not index_text.isdigit() or mode not in INJECT_MODES:
-        raise ValueError(f'--inject-failure must be I, I:raise, I:move or I:exit (I >= 0), got {spec!r}')
+    if not index_text.isdigit() or mode not in INJECT_FAILURES:
+        raise ValueError(f'--inject-failure must be I, I:raise, I:move, I:exit or I:sigint (I >= 0), got {spec!r}')
     return int(index_text), mode
 
 
@@ -534,22 +536,23 @@ def main(args: argparse.Namespace) -> int:
     progress = _Progress(len(configs) + len(tasks) - len(groups))
     slots: list[Optional[list]] = [None] * len(tasks)
     interrupted = None
-    try:
-        if args.backend == 'ray':
-            run_ray(tasks, args.address, progress, slots)
-        else:
-            run_local(tasks, args.jobs, progress, slots)
-    except shutdown.ShutdownRequested as stop:  # Ctrl-C / SIGTERM: keep and write what was done
-        shutdown.STATE.acknowledged = True  # first, and no call (shutdown._State): no re-raise while writing
-        interrupted = signal.Signals(stop.signum).name
-    finally:
-        progress.close()
-    by_config: list[Optional[dict]] = [None] * len(configs)  # records back in config (table) order
-    for task, results in zip(groups, slots):
-        for slot, record in zip(task['slots'], results or []):
-            by_config[slot] = record
-    probes = [r for results in slots[len(groups):] if results for r in results]
     with shutdown.deferred():  # writing the results is never cut short
+        try:
+            with shutdown.unwinding():  # Ctrl-C / SIGTERM raises here: keep and write what was done
+                if args.backend == 'ray':
+                    run_ray(tasks, args.address, progress, slots)
+                else:
+                    run_local(tasks, args.jobs, progress, slots)
+        except shutdown.ShutdownRequested as stop:
+            shutdown.STATE.acknowledged = True  # first, and no call (shutdown._State): no re-raise while writing
+            interrupted = signal.Signals(stop.signum).name
+        finally:
+            progress.close()
+        by_config: list[Optional[dict]] = [None] * len(configs)  # records back in config (table) order
+        for task, results in zip(groups, slots):
+            for slot, record in zip(task['slots'], results or []):
+                by_config[slot] = record
+        probes = [r for results in slots[len(groups):] if results for r in results]
         return _write_outputs(args, configs, [r for r in by_config if r is not None], probes, t0, load_before,
                               interrupted)
 
