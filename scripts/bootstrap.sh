@@ -44,4 +44,9 @@ echo "bootstrap: installing requirements into $VENV (first run takes a few minut
 "$VENV/bin/python" -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation --config-settings editable_mode=compat \
   -e ./avplug_msgs_py -e ./avplug_nodes -e ./sim_bridge
 echo "$key" > "$STAMP"
+# compile the numba kernels once into the cache that run_graph.sh and the test suite share, instead of in every
+# process that starts before the first one has written it (sim_bridge/sim_bridge/warm_jit.py)
+export NUMBA_CACHE_DIR="${NUMBA_CACHE_DIR:-$PWD/.numba_cache}"
+"$VENV/bin/python" -m sim_bridge.warm_jit 2>&1 | grep -v '^pybullet build time' >&2 \
+  || echo "bootstrap: warning: warming the numba cache failed; processes will compile the kernels themselves" >&2
 echo "bootstrap: $VENV ready" >&2

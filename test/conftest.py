@@ -9,6 +9,7 @@
 * After every test, each new ``.mcap`` file under the session's temporary directory (bags written by the test, its
   node processes or its fixtures) must pass the official reader strictly (``bag_audit.audit_mcap``: CRCs, type
   hashes, every message decoded by ``mcap_ros2``); a bag that does not fails the test that wrote it.
+* The numba cache is ``<repo>/.numba_cache`` (``NUMBA_CACHE_DIR``), shared with ``run_graph.sh``.
 * Before and after the session, zombie Fast DDS shared-memory files (of processes killed by a signal) are removed
   from /dev/shm (``avplug_msgs_py.shm_clean``).
 """
@@ -22,6 +23,9 @@ import pytest
 
 TEST_DIR = Path(__file__).resolve().parent
 sys.path.insert(0, str(TEST_DIR))
+# one numba cache for the tests, their node processes and run_graph.sh's graphs (which default to the same folder),
+# warmed by scripts/bootstrap.sh (sim_bridge.warm_jit); set before anything imports numba
+os.environ.setdefault('NUMBA_CACHE_DIR', str(TEST_DIR.parent / '.numba_cache'))
 
 from bag_audit import audit_mcap  # noqa: E402
 from ros_helpers import NodeProcessLauncher, RosTestContext  # noqa: E402

@@ -1,0 +1,41 @@
+"""Compile the numba kernels once, into the on-disk cache every later process loads them from.
+
+The kernels (``avplug_nodes.core.occupancy_map``, ``avplug_nodes.core.suction_grasp``, ``sim_bridge.camera``,
+``sim_bridge.sensing``) are ``@numba.njit(cache=True)``: the first process that calls one compiles it and writes it to
+the cache (``$NUMBA_CACHE_DIR``; ``ros_ws/run_graph.sh`` and the test suite use ``<repo>/.numba_cache``). On a fresh
+checkout every process that starts before the cache is written compiles for itself: a graph episode costs 26 CPU-s
+cold against 15 warm on this machine (``run_graph.sh`` with an empty ``NUMBA_CACHE_DIR``, 2026-12-18), and the suite
+starts dozens of such processes at once. ``scripts/bootstrap.sh`` runs this module after installing the packages, a
+build step like byte-compilation.
+
+What it runs: one short in-process episode with the ideal sensor (the robot-side planarity grasp planner with its map
+checks, the HSV detector, the map, the renderer) and one with realistic sensing and the Fetch-like arm, so the kernels
+are compiled for the argument types the nodes and the benchmark pass them. ``python -m sim_bridge.warm_jit``; exit 0,
+or 1 with the reason when an episode crashed (the cache then holds what compiled).
+"""
+from __future__ import annotations
+
+import sys
+import time
+
+# (sensing, arm): the two sensor models select different kernels (sim_bridge.sensing only for realistic)
+WARM_EPISODES = (('ideal', 'floating'), ('realistic', 'fetch'))
+WARM_MAX_STEPS = 3  # every kernel runs in the first step; more steps only repeat them
+
+
+def main(argv=None) -> int:
+    from sim_bridge.inprocess import RolloutConfig, run_rollout_safe
+
+    t0 = time.monotonic()
+    for sensing, arm in WARM_EPISODES:
+        record = run_rollout_safe(RolloutConfig('tabletop', 1, 'avplug', seed=0, max_steps=WARM_MAX_STEPS,
+                                                detector='hsv', oracle='planarity', sensing=sensing, arm=arm))
+        if str(record.get('failure') or '').startswith('crash'):
+            print(f'warm_jit: the {sensing} episode crashed: {record["failure"]}', file=sys.stderr)
+            return 1
+    print(f'warm_jit: numba kernels compiled and cached in {time.monotonic() - t0:.0f} s', file=sys.stderr)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
