@@ -10,7 +10,7 @@ build step like byte-compilation.
 
 What it runs: one short in-process episode with the ideal sensor (the robot-side planarity grasp planner with its map
 checks, the HSV detector, the map, the renderer) and one with realistic sensing and the Fetch-like arm, so the kernels
-are compiled for the argument types the nodes and the benchmark pass them. ``python -m sim_bridge.warm_jit``; exit 0,
+are compiled for the argument types the nodes and the benchmark pass them; then the map's multi-threaded kernels. ``python -m sim_bridge.warm_jit``; exit 0,
 or 1 with the reason when an episode crashed (the cache then holds what compiled).
 """
 from __future__ import annotations
@@ -23,6 +23,22 @@ WARM_EPISODES = (('ideal', 'floating'), ('realistic', 'fetch'))
 WARM_MAX_STEPS = 3  # every kernel runs in the first step; more steps only repeat them
 
 
+def _warm_parallel_map_kernels() -> None:
+    """The map's multi-threaded carving and ray casting, which take over from ``PARALLEL_MIN_RAYS`` rays when numba
+    has more than one thread (the episodes above stay below it)."""
+    import numpy as np
+
+    from avplug_nodes.core import occupancy_map as om
+
+    if om.numba.get_num_threads() < 2:
+        return
+    rng = np.random.default_rng(0)
+    n = om.PARALLEL_MIN_RAYS + 1000
+    occ = om.OccupancyMap(bounds_min_m=(-0.2, -0.2, -0.01), bounds_max_m=(0.2, 0.2, 0.2), resolution_m=0.002)
+    occ.insert_scan(rng.uniform((-0.2, -0.2, 0.0), (0.2, 0.2, 0.01), size=(n, 3)), (0.0, 0.0, 0.5))
+    occ.raycast(rng.uniform(-0.1, 0.1, size=(n, 3)), rng.normal(size=(n, 3)), 0.3)
+
+
 def main(argv=None) -> int:
     from sim_bridge.inprocess import RolloutConfig, run_rollout_safe
 
@@ -33,6 +49,7 @@ def main(argv=None) -> int:
         if str(record.get('failure') or '').startswith('crash'):
             print(f'warm_jit: the {sensing} episode crashed: {record["failure"]}', file=sys.stderr)
             return 1
+    _warm_parallel_map_kernels()
     print(f'warm_jit: numba kernels compiled and cached in {time.monotonic() - t0:.0f} s', file=sys.stderr)
     return 0
 

@@ -1,7 +1,8 @@
 """Faults and load over the whole graph (issue 15): nodes killed mid-episode, with and without ``--respawn``.
 
-* With ``--respawn``, every node of the graph is killed (SIGKILL) once during one GridSearch episode (seed 2 takes
-  ~29 views: long enough for all the kills), the executive first. The launcher must notice each death at once and
+* With ``--respawn``, every node of the graph is killed (SIGKILL) once during one GridSearch episode (seed 7 takes
+  16 views: long enough for all the kills, two views apart), the executive first. The launcher must notice each
+  death at once and
   restart the node; the episode must either succeed or fail with a reason that names a node, within its timeout.
 * Without ``--respawn``, a node killed mid-episode ends the episode at once, and the result names the node.
 (An episode under a CPU hog on both cores: ``test_graph_episode.test_graph_counter_episode_succeeds``.)
@@ -23,7 +24,8 @@ from ros_helpers import default_signals
 
 pytestmark = pytest.mark.integration
 
-LONG_SEED = 2  # tabletop tier 1: GridSearch needs 29 views (in-process: HSV, planarity + map, same scene and start view)
+LONG_SEED = 7  # tabletop tier 1: GridSearch needs 16 views (in-process: HSV, planarity + map, same scene and start view)
+KILL_SPACING_VIEWS = 2  # observations between two kills: the graph rides through each before the next
 RUN_TIMEOUT_S = 300  # the launcher's own bound (--timeout); the test waits 60 s more
 KILL_ORDER = ('arm_executive', 'octree_mapper', 'target_detector', 'suction_grasp_planner', 'view_planner',
               'sim_bridge')
@@ -74,7 +76,7 @@ def test_reliability_respawned_nodes_are_ridden_through(tmp_path):
     try:
         for k, name in enumerate(KILL_ORDER):
             # the executive after its first observation; every other node a few views later
-            want = 1 if k == 0 else _observed(out) + 3
+            want = 1 if k == 0 else _observed(out) + KILL_SPACING_VIEWS
             assert wait_until(lambda: _observed(out) >= want or proc.poll() is not None, 120.0), _logs(out, err)
             assert proc.poll() is None, f'the episode ended before {name} was killed\n' + _logs(out, err)
             pid = started_children(err.read_text())[name]
