@@ -26,8 +26,11 @@ raises :class:`ParameterError` naming the parameter when a value is bad. Optiona
 from __future__ import annotations
 
 import dataclasses
+import faulthandler
 import math
+import os
 import sys
+import threading
 import traceback
 from typing import Any, Callable, Optional, Union
 
@@ -164,6 +167,11 @@ def steady_timer(node, period_s: float, callback: Callable[[], None], callback_g
 
 
 SPIN_POLL_S = 0.2  # the longest a recorded stop waits for the spin loop to notice it (run_node)
+# a plain spinning node (spin='single' / 'multi', no on_exit: it records nothing) that has not reached its clean-up
+# this long after a stop writes every thread's Python stack to stderr and exits 0: a fresh-clone suite run once had
+# octree_mapper ignore the launcher's SIGINT for 15 s after an episode until SIGKILL, with no trace of where it was.
+# Below run_graph.sh's default --grace (5 s), 20x what a stop takes (the spin loop's poll, a callback in progress)
+STOP_LIMIT_S = 4.0
 
 
 def run_node(make_node: Callable[[], Any], args=None, *, name: str, spin: SpinSpec = 'single',
@@ -185,6 +193,9 @@ def run_node(make_node: Callable[[], Any], args=None, *, name: str, spin: SpinSp
         code = 0
     except Exception as exc:  # noqa: BLE001
         code = _exit_code_after(exc, name)
+    cleaning_up = threading.Event()
+    if not callable(spin) and on_exit is None:
+        _start_stop_watchdog(name, cleaning_up)
     with shutdown.deferred():  # spinning and the clean-up: a signal only records the request
         try:
             if node is not None and code == 0 and not shutdown.requested():
@@ -206,8 +217,23 @@ def run_node(make_node: Callable[[], Any], args=None, *, name: str, spin: SpinSp
         except Exception as exc:  # noqa: BLE001
             code = _exit_code_after(exc, name)
         finally:
+            cleaning_up.set()  # from here on the clean-up's own bound applies (TEARDOWN_LIMIT_S)
             _clean_up(node, executor, on_exit, code)
     return shutdown.exit_code_for(code)
+
+
+def _start_stop_watchdog(name: str, cleaning_up: threading.Event) -> None:
+    """After a stop, wait STOP_LIMIT_S for the clean-up to begin; if it has not, dump the stacks and exit 0."""
+    def watch() -> None:
+        shutdown.stop_event().wait()
+        if cleaning_up.wait(STOP_LIMIT_S):
+            return
+        print(f'{name}: still running {STOP_LIMIT_S:g} s after the stop; its threads:', file=sys.stderr, flush=True)
+        faulthandler.dump_traceback(file=sys.stderr, all_threads=True)
+        sys.stdout.flush()
+        os._exit(0)  # a plain spinning node holds nothing to write
+
+    threading.Thread(target=watch, name='stop-watchdog', daemon=True).start()
 
 
 def _exit_code_after(exc: Exception, name: str) -> int:
@@ -240,9 +266,6 @@ TEARDOWN_LIMIT_S = 8.0
 
 
 def _clean_up(node, executor, on_exit, code: Optional[int] = 0) -> None:
-    import os
-    import threading
-
     import rclpy
 
     current = ['on_exit']

@@ -194,3 +194,33 @@ def test_runtime_a_hanging_middleware_teardown_is_bounded(tmp_path):
     assert proc.returncode == 3, proc.stderr
     assert marker.read_text() == 'ok'  # what the node records is done before the bound applies
     assert 'executor shutdown did not return within 1 s' in proc.stderr
+
+
+def test_runtime_a_spinning_node_stuck_after_a_stop_dumps_its_stacks_and_exits_0(tmp_path):
+    """run_node: a plain spinning node whose callback never returns after SIGTERM (seen once: octree_mapper ignored
+    a launcher's SIGINT for 15 s) writes every thread's stack to stderr and exits 0 after STOP_LIMIT_S, instead of
+    waiting for a supervisor's SIGKILL."""
+    script = textwrap.dedent('''
+        import os, signal, sys, time
+        from avplug_nodes import node_runner, shutdown
+        node_runner.STOP_LIMIT_S = 1.0
+
+        def make_node():
+            import rclpy
+            node = rclpy.create_node('stuck_test')
+
+            def stuck_callback():
+                os.kill(os.getpid(), signal.SIGTERM)
+                time.sleep(3600)  # the handler records the stop; the sleep resumes (PEP 475)
+
+            node.create_timer(0.05, stuck_callback)
+            return node
+
+        sys.exit(node_runner.run_node(make_node, [], name='stuck_test'))
+    ''')
+    t0 = time.monotonic()
+    proc = subprocess.run([sys.executable, '-c', script], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert 'stuck_test: still running 1 s after the stop' in proc.stderr
+    assert 'stuck_callback' in proc.stderr  # where it was stuck
+    assert time.monotonic() - t0 < 30.0
