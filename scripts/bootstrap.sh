@@ -47,6 +47,8 @@ echo "$key" > "$STAMP"
 # compile the numba kernels once into the cache that run_graph.sh and the test suite share, instead of in every
 # process that starts before the first one has written it (sim_bridge/sim_bridge/warm_jit.py)
 export NUMBA_CACHE_DIR="${NUMBA_CACHE_DIR:-$PWD/.numba_cache}"
-"$VENV/bin/python" -m sim_bridge.warm_jit 2>&1 | grep -v '^pybullet build time' >&2 \
-  || echo "bootstrap: warning: warming the numba cache failed; processes will compile the kernels themselves" >&2
+if ! "$VENV/bin/python" -m sim_bridge.warm_jit 2>&1 | grep -v '^pybullet build time' >&2; then
+  echo "bootstrap: warming the numba cache failed (an in-process episode crashed: a bug, see above)" >&2
+  exit 1
+fi
 echo "bootstrap: $VENV ready" >&2

@@ -31,7 +31,7 @@ from ros_helpers import console_script, default_signals, deferred_signals
 pytestmark = pytest.mark.integration
 
 TRIALS = int(os.environ.get('AVPLUG_STRESS_TRIALS', '20'))
-PARALLEL = 3  # trials at a time: the moments are random in each process's own progress either way
+PARALLEL = 4  # trials at a time: the moments are random in each process's own progress either way
 EXIT_S = 20.0  # a clean exit takes < 1 s; 20x for a loaded machine
 # the launcher: its children finish starting (run_graph.sh ARM_WAIT_S, ~1 s), stop (--grace 10), and it reports
 LAUNCHER_EXIT_S = 45.0
@@ -42,7 +42,7 @@ LAUNCHER = ROOT / 'ros_ws' / 'run_graph.sh'
 # the latest moment covers the executable's start-up on a loaded machine plus a stretch of running
 LATEST_S = {'sim_bridge': 6.0, 'octree_mapper': 3.0, 'target_detector': 2.0, 'suction_grasp_planner': 2.5,
             'view_planner': 3.5, 'arm_executive': 2.0, 'avplug_live': 5.0, 'avplug-bag record': 2.0,
-            'avplug-bag play': 2.0, 'avplug-report': 2.5, 'launcher': 4.0}
+            'avplug-bag play': 2.0, 'avplug-report': 2.5, 'launcher': 3.0}
 
 
 @pytest.fixture(scope='module')
@@ -63,7 +63,7 @@ def _argv(name: str, tmp: Path, i: int, bag: Path) -> list[str]:
         return [console_script('avplug-report'), str(bag), '--out', str(tmp / f'report_{i}.html')]
     if name == 'launcher':
         return ['bash', str(LAUNCHER), '--out', str(tmp / f'graph_{i}'), '--no-report', '--grace', '10']
-    if name == 'avplug_live':  # a free port each: three trials run at a time
+    if name == 'avplug_live':  # a free port each: several trials run at a time
         return [console_script(name), '--ros-args', '-p', 'port:=0']
     if name == 'arm_executive':
         return [console_script(name), '--ros-args', '-p', f'result_path:={tmp / f"result_{i}.json"}',

@@ -21,6 +21,13 @@ def note(text):
     with open(OUT, 'a') as f:
         f.write(text + '\\n')
 
+def library_call_that_swallows_the_stop():  # an optional import's except BaseException (trimesh)
+    try:
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(0.5)
+    except BaseException:
+        note('swallowed')
+
 def main():
     mode = sys.argv[2]
     if mode == 'exit':  # a long warm-up: the stop ends it at once
@@ -39,11 +46,7 @@ def main():
         return 1
     if mode == 'swallowed':  # library code that would swallow a raise (an optional import's except BaseException)
         note('start')
-        try:
-            os.kill(os.getpid(), signal.SIGTERM)
-            time.sleep(0.5)
-        except BaseException:
-            note('swallowed')
+        library_call_that_swallows_the_stop()
         note('not stopped')
         return 1
     if mode == 'unwinding_converted':  # a C extension turns the raised stop into another exception (pybind11)
@@ -64,11 +67,7 @@ def main():
             try:
                 with shutdown.unwinding():
                     note('start')
-                    try:
-                        os.kill(os.getpid(), signal.SIGTERM)
-                        time.sleep(0.5)
-                    except BaseException:
-                        note('swallowed')
+                    library_call_that_swallows_the_stop()
                     for _ in range(3000):  # a 30 s loop goes on as if nothing had happened
                         time.sleep(0.01)
                     note('not stopped')
