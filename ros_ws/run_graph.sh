@@ -129,6 +129,7 @@ fi
 export RMW_IMPLEMENTATION="${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}"
 export PYTHONUNBUFFERED=1
 export NUMBA_CACHE_DIR="${NUMBA_CACHE_DIR:-$ROOT/.numba_cache}"
+export PYTHONFAULTHANDLER="${PYTHONFAULTHANDLER:-1}"  # a crash or the SIGABRT of a child that would not stop: stacks
 DOMAIN_HOLDER_PID=''
 if [ -z "${ROS_DOMAIN_ID:-}" ]; then
   # a holder process keeps the domain reserved (a bound port per id) for as long as the graph runs
@@ -244,7 +245,11 @@ stop_children() {  # stop_children NAME...: SIGINT to each one's process group a
   for name in "${names[@]}"; do
     pid="${PIDS[$name]}"
     if kill -0 "$pid" 2>/dev/null; then
-      echo "run_graph.sh: $name (pid $pid) ignored SIGINT for ${GRACE_S} s; SIGKILL" >&2
+      # SIGABRT first: Python's faulthandler (PYTHONFAULTHANDLER, set below) writes every thread's stack to the
+      # child's log, also when a C call holds the GIL, so a node that would not stop says where it was
+      echo "run_graph.sh: $name (pid $pid) ignored SIGINT for ${GRACE_S} s; SIGABRT (stacks in its log), SIGKILL" >&2
+      signal_group ABRT "$pid"
+      sleep 1
       signal_group KILL "$pid"
       KILLED_CHILD=1
     fi
