@@ -222,16 +222,26 @@ def run_node(make_node: Callable[[], Any], args=None, *, name: str, spin: SpinSp
     return shutdown.exit_code_for(code)
 
 
+def _exit_unless(event: threading.Event, limit_s: float, message: Callable[[], str], code: Callable[[], int],
+                 stacks: bool = False) -> None:
+    """(In a watchdog thread) wait ``limit_s`` for ``event``; if it does not come, print ``message()`` (and every
+    thread's stack) to stderr and end the process with ``code()`` (both read when the time is up)."""
+    if event.wait(limit_s):
+        return
+    print(message(), file=sys.stderr, flush=True)
+    if stacks:
+        faulthandler.dump_traceback(file=sys.stderr, all_threads=True)
+    sys.stdout.flush()
+    os._exit(code())
+
+
 def _start_stop_watchdog(name: str, cleaning_up: threading.Event) -> None:
-    """After a stop, wait STOP_LIMIT_S for the clean-up to begin; if it has not, dump the stacks and exit 0."""
+    """After a stop, wait STOP_LIMIT_S for the clean-up to begin; if it has not, dump the stacks and exit 0 (a plain
+    spinning node holds nothing to write)."""
     def watch() -> None:
         shutdown.stop_event().wait()
-        if cleaning_up.wait(STOP_LIMIT_S):
-            return
-        print(f'{name}: still running {STOP_LIMIT_S:g} s after the stop; its threads:', file=sys.stderr, flush=True)
-        faulthandler.dump_traceback(file=sys.stderr, all_threads=True)
-        sys.stdout.flush()
-        os._exit(0)  # a plain spinning node holds nothing to write
+        _exit_unless(cleaning_up, STOP_LIMIT_S, lambda: f'{name}: still running {STOP_LIMIT_S:g} s after the stop; '
+                     'its threads:', lambda: 0, stacks=True)
 
     threading.Thread(target=watch, name='stop-watchdog', daemon=True).start()
 
@@ -272,11 +282,8 @@ def _clean_up(node, executor, on_exit, code: Optional[int] = 0) -> None:
     done = threading.Event()
 
     def watchdog() -> None:
-        if not done.wait(TEARDOWN_LIMIT_S):
-            print(f'clean-up: {current[0]} did not return within {TEARDOWN_LIMIT_S:g} s; exiting without it',
-                  file=sys.stderr, flush=True)
-            sys.stdout.flush()
-            os._exit(shutdown.exit_code_for(code))
+        _exit_unless(done, TEARDOWN_LIMIT_S, lambda: f'clean-up: {current[0]} did not return within '
+                     f'{TEARDOWN_LIMIT_S:g} s; exiting without it', lambda: shutdown.exit_code_for(code))
 
     steps = (('on_exit', lambda: on_exit(node) if on_exit is not None and node is not None else None),
              ('executor shutdown', lambda: executor.shutdown(timeout_sec=2.0) if executor is not None else None),

@@ -115,12 +115,16 @@ def _exit_at_once() -> NoReturn:
     """End the process now with exit code 0: outside ``deferred()`` nothing is being recorded. No ``atexit``
     functions: they would run inside whatever library call the signal interrupted (multiprocessing's joins its
     children, and could wait)."""
+    _flush_std_streams()
+    os._exit(0)
+
+
+def _flush_std_streams() -> None:
     for stream in (sys.stdout, sys.stderr):
         try:
             stream.flush()
         except Exception:  # noqa: BLE001 — a closed pipe cannot be flushed; nothing is lost by skipping it
             pass
-    os._exit(0)
 
 
 # Inside unwinding() a raised ShutdownRequested can be swallowed: a C extension's module init (pybind11) turns it into
@@ -276,11 +280,7 @@ def write_text_atomic(path, text: str) -> None:
 
 def _exit_now(code: int) -> NoReturn:
     """End the process with ``code`` (module docstring): flush, run the ``atexit`` functions, ``os._exit``."""
-    for stream in (sys.stdout, sys.stderr):
-        try:
-            stream.flush()
-        except Exception:  # noqa: BLE001 — a closed pipe cannot be flushed; nothing is lost by skipping it
-            pass
+    _flush_std_streams()
     try:
         atexit._run_exitfuncs()
     except Exception:  # noqa: BLE001 — an atexit function's failure must not change the exit code
