@@ -143,7 +143,8 @@ def _parse_inject(spec: Optional[str]) -> tuple[Optional[int], str]:
     index_text, _, mode = spec.partition(':')
     mode = mode or 'raise'
     if not index_text.isdigit() or mode not in INJECT_FAILURES:
-        raise ValueError(f'--inject-failure must be I, I:raise, I:move, I:exit or I:sigint (I >= 0), got {spec!r}')
+        modes = ', '.join(f'I:{m}' for m in INJECT_FAILURES[:-1]) + f' or I:{INJECT_FAILURES[-1]}'
+        raise ValueError(f'--inject-failure must be I, {modes} (I >= 0), got {spec!r}')
     return int(index_text), mode
 
 
