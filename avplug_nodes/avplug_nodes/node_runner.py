@@ -29,6 +29,8 @@ import dataclasses
 import faulthandler
 import math
 import os
+import select
+import signal
 import sys
 import threading
 import traceback
@@ -237,13 +239,51 @@ def _exit_unless(event: threading.Event, limit_s: float, message: Callable[[], s
 
 def _start_stop_watchdog(name: str, cleaning_up: threading.Event) -> None:
     """After a stop, wait STOP_LIMIT_S for the clean-up to begin; if it has not, dump the stacks and exit 0 (a plain
-    spinning node holds nothing to write)."""
+    spinning node holds nothing to write).
+
+    The stop is learnt from the signal itself, not only from our Python handler: that handler runs on the main
+    thread between bytecodes, so a main thread blocked in a C call (an rcl / DDS wait that does not return to Python
+    on EINTR) never runs it. ``signal.set_wakeup_fd``'s pipe is written by the interpreter's C-level handler (which
+    rclpy's handler chains to) at the moment the signal arrives, whatever the main thread does; this thread reads it."""
+    wakeup_fd = _signal_wakeup_pipe()
+
     def watch() -> None:
-        shutdown.stop_event().wait()
+        if wakeup_fd is None:
+            shutdown.stop_event().wait()
+        else:
+            _wait_for_stop_signal(wakeup_fd)
         _exit_unless(cleaning_up, STOP_LIMIT_S, lambda: f'{name}: still running {STOP_LIMIT_S:g} s after the stop; '
                      'its threads:', lambda: 0, stacks=True)
 
     threading.Thread(target=watch, name='stop-watchdog', daemon=True).start()
+
+
+def _signal_wakeup_pipe() -> Optional[int]:
+    """The read end of a pipe that the interpreter's C-level signal handler writes each signal's number to
+    (``signal.set_wakeup_fd``; main thread only), or None where that cannot be set up (then the watchdog waits for
+    the Python handler's record instead)."""
+    try:
+        read_fd, write_fd = os.pipe()
+    except OSError:
+        return None
+    os.set_blocking(write_fd, False)  # set_wakeup_fd requires it: a signal handler must never block
+    try:
+        signal.set_wakeup_fd(write_fd, warn_on_full_buffer=False)
+    except ValueError:  # not the main thread
+        os.close(read_fd)
+        os.close(write_fd)
+        return None
+    return read_fd
+
+
+def _wait_for_stop_signal(read_fd: int) -> None:
+    """Block until SIGINT or SIGTERM has arrived: its number on the wakeup pipe, or our handler's record (a signal
+    that came before the pipe existed)."""
+    wanted = {int(s) for s in shutdown.HANDLED_SIGNALS}
+    while not shutdown.requested():
+        ready, _, _ = select.select([read_fd], [], [], SPIN_POLL_S)
+        if ready and wanted & set(os.read(read_fd, 64)):
+            return
 
 
 def _exit_code_after(exc: Exception, name: str) -> int:

@@ -4,6 +4,7 @@ it raises for the caller to keep what it holds (a failure caused by the stop is 
 exit code 0."""
 from __future__ import annotations
 
+import signal
 import subprocess
 import sys
 import textwrap
@@ -223,3 +224,49 @@ def test_runtime_a_spinning_node_stuck_after_a_stop_dumps_its_stacks_and_exits_0
     assert 'stuck_test: still running 1 s after the stop' in proc.stderr
     assert 'stuck_callback' in proc.stderr  # where it was stuck
     assert time.monotonic() - t0 < 30.0
+
+
+def test_runtime_a_node_blocked_in_a_c_call_when_stopped_still_exits_0(tmp_path):
+    """run_node: a plain spinning node whose main thread is blocked in a C call that never returns to Python (here a
+    pthread mutex locked twice through ctypes, which releases the GIL) never runs its Python signal handler; the stop
+    watchdog learns of the SIGTERM from the interpreter's C-level wakeup pipe and exits 0 after STOP_LIMIT_S with
+    every thread's stack, instead of waiting for a supervisor's SIGKILL."""
+    ready = tmp_path / 'blocked'
+    script = textwrap.dedent(f'''
+        import ctypes, sys
+        from avplug_nodes import node_runner
+        node_runner.STOP_LIMIT_S = 1.0
+        libc = ctypes.CDLL(None, use_errno=True)
+        mutex = ctypes.create_string_buffer(64)  # >= sizeof(pthread_mutex_t); zeroed = a default (normal) mutex
+
+        def make_node():
+            import rclpy
+            node = rclpy.create_node('c_blocked_test')
+
+            def blocked_callback():
+                libc.pthread_mutex_lock(mutex)
+                open({str(ready)!r}, 'w').write('ok')
+                libc.pthread_mutex_lock(mutex)  # a normal mutex locked again by its owner: blocks for good, in C
+
+            node.create_timer(0.05, blocked_callback)
+            return node
+
+        sys.exit(node_runner.run_node(make_node, [], name='c_blocked_test'))
+    ''')
+    proc = subprocess.Popen([sys.executable, '-c', script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60.0
+        while not ready.exists() and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert ready.exists(), proc.communicate(timeout=10)
+        proc.send_signal(signal.SIGTERM)
+        t0 = time.monotonic()
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err
+    assert 'c_blocked_test: still running 1 s after the stop' in err
+    assert 'blocked_callback' in err  # faulthandler's dump names where the main thread was
+    assert time.monotonic() - t0 < 20.0
