@@ -194,6 +194,40 @@ def test_grasp_no_return_points_lie_on_the_rays_of_blobs_only(frame):
     assert len(no_return_points(_with_holes(frame, holes).depth_m, K, 0.1, 0.125, 25.0, 2, 0.01)) == 0
 
 
+
+def test_grasp_no_return_blobs_whose_rays_leave_the_known_workcell_do_not_count(frame):
+    """With the workcell known, a blob whose rays meet none of its faces (the open room past the table's edge, out of
+    the sensor's range) is explained without a surface in front of the camera and gives no obstacle points; a blob
+    whose rays would meet the table still does (something nearer hides the table there)."""
+    from avplug_nodes.core.suction_grasp import no_return_points
+    from avplug_nodes.core.workcell import first_hit_distance_m
+
+    K = frame.intrinsics
+    T = look_at_pose(np.array([0.0, 0.0, 0.45]), np.array([0.45, 0.0, 0.0]))  # looking past the table's +x edge
+    vs, us = np.mgrid[0:K.height, 0:K.width]
+    rays = np.stack([(us - K.cx) / K.fx, (vs - K.cy) / K.fy, np.ones(us.shape)], axis=-1).reshape(-1, 3)
+    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+    on_table = np.isfinite(first_hit_distance_m('tabletop', T[:3, 3], rays @ T[:3, :3].T)).reshape(us.shape)
+    assert on_table.mean() > 0.2 and (~on_table).mean() > 0.2, 'the view must see the table and past its edge'
+
+    def depth_with_holes(holes):
+        return np.where(holes, np.nan, 1.0).astype(np.float32)
+
+    def blind_points(holes, **workcell):
+        return no_return_points(depth_with_holes(holes), K, 0.35, 0.125, 25.0, 2, 0.01, **workcell)
+
+    assert len(blind_points(~on_table)) > 0  # without the workcell the void's holes are blobs like any other
+    assert len(blind_points(~on_table, workcell='tabletop', T_world_camera=T)) == 0  # with it: explained
+    ys, xs = np.nonzero(on_table)
+    cy, cx = int(np.median(ys)), int(np.median(xs))
+    blob = np.zeros(on_table.shape, dtype=bool)
+    blob[cy - 60:cy + 60, cx - 60:cx + 60] = True
+    blob &= on_table  # a hole where the table should have returned
+    pts = blind_points(blob, workcell='tabletop', T_world_camera=T)
+    assert len(pts) > 0
+    np.testing.assert_array_equal(pts, blind_points(blob))  # ... counts as before
+    assert len(blind_points(blob | ~on_table, workcell='tabletop', T_world_camera=T)) > 0
+
 def test_grasp_a_surface_too_close_to_return_blocks_unless_the_map_knows_it_free(frame):
     """Nothing returns around the box (a surface nearer than the sensor's near limit hides it all): with the
     sensor's near limit set the planner does not send the tool through that blind space; a thin band does not

@@ -38,3 +38,31 @@ def test_workcell_names_and_the_simulator_uses_the_same_boxes():
         for (_n, mesh, _c), box in zip(meshes, workcell_boxes(scene)):
             assert np.allclose(mesh.bounds.mean(axis=0), box.centre_m)
             assert np.allclose(np.diff(mesh.bounds, axis=0)[0], box.size_m)
+
+
+def test_workcell_first_hit_distance_matches_ray_casting_on_the_boxes_meshes():
+    """first_hit_distance_m: the distance to the first box face ahead of each ray (inf: none), as open3d's ray
+    caster finds it on the simulator's meshes of the same boxes; from inside a box the distance is 0."""
+    import open3d as o3d
+
+    from avplug_nodes.core.workcell import first_hit_distance_m
+    from sim_bridge.scene import static_meshes
+
+    rng = np.random.default_rng(3)
+    for scene, origin in (('tabletop', (0.1, -0.2, 0.45)), ('counter', (0.35, 0.1, 0.4))):
+        d = rng.normal(size=(400, 3))
+        d[:50] = [[0.0, 0.0, -1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]] * 10
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        got = first_hit_distance_m(scene, np.asarray(origin), d)
+        rc = o3d.t.geometry.RaycastingScene()
+        for _n, mesh, _c in static_meshes(scene):
+            rc.add_triangles(o3d.core.Tensor(np.asarray(mesh.vertices, dtype=np.float32)),
+                             o3d.core.Tensor(np.asarray(mesh.faces, dtype=np.uint32)))
+        rays = np.concatenate([np.broadcast_to(origin, d.shape), d], axis=1).astype(np.float32)
+        want = rc.cast_rays(o3d.core.Tensor(rays))['t_hit'].numpy().astype(np.float64)
+        assert np.isfinite(got).any() and np.isinf(got).any()
+        np.testing.assert_array_equal(np.isfinite(got), np.isfinite(want))
+        np.testing.assert_allclose(got[np.isfinite(got)], want[np.isfinite(want)], atol=1e-5)
+    inside = first_hit_distance_m('tabletop', np.array([0.0, 0.0, -0.01]), np.array([[0.0, 0.0, 1.0]]))
+    assert inside[0] == 0.0
+    assert np.isinf(first_hit_distance_m('none', np.zeros(3), np.array([[0.0, 0.0, -1.0]]))).all()

@@ -589,7 +589,8 @@ def _dilate(mask: np.ndarray, k: int) -> np.ndarray:
 
 
 def no_return_points(depth_m: np.ndarray, intrinsics: CameraIntrinsics, near_m: float, start_m: float,
-                     blob_px: float, stride_px: int, step_m: float) -> np.ndarray:
+                     blob_px: float, stride_px: int, step_m: float, workcell: str = 'none',
+                     T_world_camera: Optional[np.ndarray] = None) -> np.ndarray:
     """(N, 3) camera-frame obstacle points (metres, optical frame) where the depth sensor may be blind: along the
     ray of every ``stride_px``-th pixel without a return that lies farther than ``blob_px`` from every pixel with
     one, at depths ``start_m``, ``start_m + step_m``, ... up to ``near_m``.
@@ -598,7 +599,14 @@ def no_return_points(depth_m: np.ndarray, intrinsics: CameraIntrinsics, near_m: 
     so a standing object whose top comes that close to the wrist camera is a hole in the image, and neither the
     cloud nor the map (no ray carves it) holds it: the tool ran into such flashlight tops in realistic-sensing
     rollouts. Projector shadows and grazing-angle dropouts also return nothing, but as bands along the edge of a
-    surface that did return; a surface too close leaves a blob, whose inside is far from any return."""
+    surface that did return; a surface too close leaves a blob, whose inside is far from any return.
+
+    With a known ``workcell`` (and the camera pose ``T_world_camera``), a blob's ray that meets none of its faces
+    does not count: nothing the robot knows of lies that way to return light (past the table's edge, the open room
+    beyond the sensor's range), so the hole is explained without a surface in front of the camera. Such holes were
+    most of the image from a low view of the tabletop (78-100 % of the blob rays of one realistic rollout), and,
+    taken for obstacles, they refused the few candidates that passed the planarity tests near the image centre. A
+    ray that would meet a known face should have returned, so something nearer may hide it: it still counts."""
     import cv2
 
     depth = np.asarray(depth_m, dtype=np.float32)
@@ -614,6 +622,14 @@ def no_return_points(depth_m: np.ndarray, intrinsics: CameraIntrinsics, near_m: 
         return np.zeros((0, 3))
     x = (us * stride_px - intrinsics.cx) / intrinsics.fx
     y = (vs * stride_px - intrinsics.cy) / intrinsics.fy
+    if workcell != 'none' and T_world_camera is not None:
+        from avplug_nodes.core.workcell import first_hit_distance_m
+
+        T = np.asarray(T_world_camera, dtype=np.float64)
+        rays = np.stack([x, y, np.ones_like(x)], axis=1)
+        rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+        expected = np.isfinite(first_hit_distance_m(workcell, T[:3, 3], rays @ T[:3, :3].T))
+        x, y = x[expected], y[expected]
     z = np.arange(start_m, near_m + 0.5 * step_m, step_m)
     return np.stack([np.multiply.outer(x, z), np.multiply.outer(y, z),
                      np.broadcast_to(z, (x.size, z.size))], axis=-1).reshape(-1, 3)
@@ -953,7 +969,7 @@ class SuctionGraspPlanner:
         if p.check_collisions and order.size and p.sensor_near_m > 0.0:
             no_return_world = no_return_points(depth, intrinsics, p.sensor_near_m, self._gripper.lip_ahead_of_camera_m,
                                                p.no_return_blob_px, int(p.collision_stride_px),
-                                               p.no_return_step_m) @ R_wc.T + t_wc
+                                               p.no_return_step_m, p.workcell, T) @ R_wc.T + t_wc
             if use_map and len(no_return_world):  # space a ray (of this view or an earlier one) crossed is known free
                 from avplug_nodes.core.occupancy_map import FREE
 

@@ -68,3 +68,24 @@ def workcell_surface_points(name: str, spacing_m: float = 0.005) -> np.ndarray:
     """(N, 3) read-only world points on every face of the workcell's boxes, at most ``spacing_m`` apart (a swept
     gripper part wider than the spacing cannot pass a face between them)."""
     return _surface_points(name, float(spacing_m))
+
+
+def first_hit_distance_m(name: str, origins_m: np.ndarray, directions: np.ndarray) -> np.ndarray:
+    """(N,) distance (m, along each unit direction) from each origin to the first face of the workcell's boxes that
+    the ray meets ahead of it; inf where it meets none (slab test, world frame). origins_m: (3,) or (N, 3);
+    directions: (N, 3) unit vectors."""
+    d = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
+    o = np.broadcast_to(np.asarray(origins_m, dtype=np.float64), d.shape)
+    best = np.full(d.shape[0], np.inf)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        inv = 1.0 / d  # +-inf along an axis the ray is parallel to: that slab never bounds it
+        for box in workcell_boxes(name):
+            c, h = np.asarray(box.centre_m), 0.5 * np.asarray(box.size_m)
+            t1, t2 = (c - h - o) * inv, (c + h - o) * inv
+            # a ray parallel to a slab and inside it gives nan (0 * inf): no bound from that axis
+            t_in = np.nanmax(np.where(np.isnan(t1), -np.inf, np.minimum(t1, t2)), axis=1)
+            t_out = np.nanmin(np.where(np.isnan(t1), np.inf, np.maximum(t1, t2)), axis=1)
+            t = np.where(t_in > 0.0, t_in, 0.0)  # an origin inside the box: it is hit at once
+            hit = (t_out >= t_in) & (t_out > 0.0)
+            best = np.where(hit & (t < best), t, best)
+    return best
