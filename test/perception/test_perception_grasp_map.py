@@ -240,6 +240,11 @@ def test_grasp_a_surface_too_close_to_return_blocks_unless_the_map_knows_it_free
     assert _plan(blind)[0].status == 'ok'  # off by default: holes are no obstacles
     r, cands = _plan(blind, sensor_near_m=0.35)
     assert r.status == 'no_grasp' and r.rejections.get('approach_blocked_no_return', 0) > 0, r.rejections
+    # the view looks at the table only: with the workcell known these holes are where the table should have
+    # returned, so they block just the same (the rule's switch changes nothing here)
+    for needs in (True, False):
+        r_wc, _ = _plan(blind, sensor_near_m=0.35, workcell='tabletop', no_return_needs_workcell=needs)
+        assert r_wc.rejections.get('approach_blocked_no_return', 0) > 0, r_wc.rejections
     assert 'approach_blocked_no_return' in {CANDIDATE_CODES[c] for c in cands.code}
     band = np.zeros(mask.shape, dtype=bool)
     band[vs.min():vs.max() + 1, us.min() - 12:us.min() - 2] = True  # a shadow-like band beside the box

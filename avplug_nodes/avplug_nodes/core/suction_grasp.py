@@ -288,6 +288,10 @@ class SuctionGraspParams:
                                            "return's edge; a surface too close leaves a blob; px)", low=0.0)
     no_return_step_m: float = param(0.01, 'sensor_near_m: depth step of the obstacle points along those rays (m)',
                                     low=0.0, low_open=True)
+    no_return_needs_workcell: bool = param(True, "sensor_near_m with a known workcell: only the rays of no-return "
+                                                 "blobs that would meet one of its faces count (the others point "
+                                                 "where nothing known is in range to return); false: every blob "
+                                                 "ray counts")
     workcell: str = param('none', "the robot's known fixed surroundings (core.workcell): their faces are obstacles "
                                   "of the approach and the lift", choices=('none', 'tabletop', 'counter',
                                                                            'physical_counter'))
@@ -969,7 +973,9 @@ class SuctionGraspPlanner:
         if p.check_collisions and order.size and p.sensor_near_m > 0.0:
             no_return_world = no_return_points(depth, intrinsics, p.sensor_near_m, self._gripper.lip_ahead_of_camera_m,
                                                p.no_return_blob_px, int(p.collision_stride_px),
-                                               p.no_return_step_m, p.workcell, T) @ R_wc.T + t_wc
+                                               p.no_return_step_m,
+                                               p.workcell if p.no_return_needs_workcell else 'none',
+                                               T) @ R_wc.T + t_wc
             if use_map and len(no_return_world):  # space a ray (of this view or an earlier one) crossed is known free
                 from avplug_nodes.core.occupancy_map import FREE
 
