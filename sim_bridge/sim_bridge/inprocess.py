@@ -35,7 +35,7 @@ import os
 import time
 import traceback
 from dataclasses import dataclass, field
-from typing import Any, Optional
+from typing import Any, Callable, Optional
 
 import numpy as np
 
@@ -113,6 +113,23 @@ class RolloutConfig:
         return RolloutConfig(**d)
 
 
+def target_detector(detector: str, detector_params: Optional[dict] = None) -> Callable[[RGBDFrame], np.ndarray]:
+    """frame -> boolean target mask: the frame's ground-truth mask, or the HSV detector on its colour image."""
+    if detector not in DETECTORS:
+        raise ValueError(f'detector must be one of {DETECTORS}, got {detector!r}')
+    if detector == 'hsv':
+        from avplug_nodes.core.target_detection import HsvParams, HsvTargetDetector
+
+        hsv = HsvTargetDetector(HsvParams(**(detector_params or {})))
+        return lambda frame: np.asarray(hsv.detect(frame.rgb), dtype=bool)
+
+    def ground_truth(frame: RGBDFrame) -> np.ndarray:
+        if frame.target_mask_gt is None:
+            raise RuntimeError('ground-truth detection asked for, but the frame carries no target_mask_gt')
+        return np.asarray(frame.target_mask_gt, dtype=bool)
+    return ground_truth
+
+
 class InProcessEpisodeIO:
     """``EpisodeIO`` over a ``SimWorld`` and the cores (see the module docstring).
 
@@ -128,8 +145,7 @@ class InProcessEpisodeIO:
                  map_params: MapParams = MapParams(), planner_params: Optional[dict] = None,
                  detector_params: Optional[dict] = None, grasp_rng: Optional[np.random.Generator] = None,
                  inject_failure: Optional[str] = None) -> None:
-        if detector not in DETECTORS:
-            raise ValueError(f'detector must be one of {DETECTORS}, got {detector!r}')
+        self._detect = target_detector(detector, detector_params)
         self.world = world
         self.policy = policy
         self.grasp_oracle = grasp_oracle
@@ -138,11 +154,6 @@ class InProcessEpisodeIO:
         self.detector = detector
         self.map_params = map_params
         self.inject_failure = inject_failure
-        self._hsv = None
-        if detector == 'hsv':
-            from avplug_nodes.core.target_detection import HsvParams, HsvTargetDetector
-
-            self._hsv = HsvTargetDetector(HsvParams(**(detector_params or {})))
         self.occ_map = make_map(map_params)
         self._scans: list[tuple[np.ndarray, np.ndarray]] = []  # (world points, camera origin) since the last reset
         # the planner's known model: the scene's target mesh (a tier's built-in target, or a scene file's target entry,
@@ -160,13 +171,6 @@ class InProcessEpisodeIO:
     @property
     def resolution_m(self) -> float:
         return float(self.occ_map.resolution_m)
-
-    def _detect(self, frame: RGBDFrame) -> np.ndarray:
-        if self._hsv is not None:
-            return np.asarray(self._hsv.detect(frame.rgb), dtype=bool)
-        if frame.target_mask_gt is None:
-            raise RuntimeError('ground-truth detection asked for, but the frame carries no target_mask_gt')
-        return np.asarray(frame.target_mask_gt, dtype=bool)
 
     # --- EpisodeIO -------------------------------------------------------------------------------------------
     def observe(self) -> Observation:
@@ -344,9 +348,13 @@ def run_rollouts(cfgs: list[RolloutConfig | dict], catch: bool = False) -> list[
                 if base.initial_view is not None:
                     initial_view = View.from_arrays(base.initial_view['position'],
                                                     base.initial_view.get('look_at', (0, 0, 0)))
-                else:  # seed §4: rejection sampling until a non-graspable view, with the episode's own oracle
-                    initial_view = world.sample_initial_view(oracle.is_graspable,
-                                                             derived_rng(base.seed, STREAM_INITIAL_VIEW))
+                else:  # seed §4: rejection sampling until a non-graspable view, with the episode's own oracle and
+                    # detector (the HSV mask can differ from the ground truth), on the very frame the episode starts
+                    # from (SimWorld.sample_initial_view); without the map, whose checks only ever refuse more
+                    detect = target_detector(base.detector, base.detector_params)
+                    initial_view = world.sample_initial_view(
+                        lambda frame: oracle.plan(frame, mask=detect(frame)).status == 'ok',
+                        derived_rng(base.seed, STREAM_INITIAL_VIEW))
                 if world.current_view != initial_view:
                     moved = world.move_to(initial_view)
                     if not moved.ok:

@@ -247,7 +247,8 @@ class SimWorld:
                             max_tries: int = 500) -> View:
         """Rejection sampling (seed §4): p uniform by area on V, c uniform on the worksurface, until the view is
         feasible (``check_view`` and, fetch mode, IK) and ``is_graspable(frame)`` is False. Does not move; call
-        ``move_to`` with the answer. RuntimeError after ``max_tries`` draws."""
+        ``move_to`` with the answer: the next ``render`` there gives that same frame (the noise stream is rewound).
+        RuntimeError after ``max_tries`` draws."""
         h = self.sphere.worksurface_half_extent_m
         for _ in range(max_tries):
             p = self.sphere.sample_positions(rng, 1)[0]
@@ -257,7 +258,11 @@ class SimWorld:
                 continue
             if self.config.arm_mode == 'fetch' and not self._solve_ik(view)[0]:
                 continue
+            noise_state = copy.deepcopy(self._noise_rng.bit_generator.state)
             if not is_graspable(self.render(view)):
+                # the depth-noise stream goes back to before this frame, so the next render at this view (the
+                # episode's first observation) is the very frame judged non-graspable, not another noise draw
+                self._noise_rng.bit_generator.state = noise_state
                 return view
         raise RuntimeError(f'no non-graspable feasible view found in {max_tries} draws')
 
