@@ -130,6 +130,31 @@ def target_detector(detector: str, detector_params: Optional[dict] = None) -> Ca
     return ground_truth
 
 
+def first_frame_judge(oracle, cfg: RolloutConfig) -> Callable[[RGBDFrame], bool]:
+    """frame -> whether an episode of ``cfg`` whose first frame this is finds a grasp at once: the same detector
+    (the HSV mask can differ from the ground truth) and, for a map-aware grasp planner, the map of that one frame at
+    the resolution the episode gives it (its rule, or the forced one) — the map can offer what the frame alone does
+    not (a no-return obstacle in space the frame's own rays crossed)."""
+    from avplug_nodes.core.episode import choose_resolution
+
+    detect = target_detector(cfg.detector, cfg.detector_params)
+    map_params = MapParams(**cfg.map_params)
+    episode = ExecutiveParams(**cfg.episode_params)
+
+    def graspable(frame: RGBDFrame) -> bool:
+        mask = detect(frame)
+        occupancy = None
+        if getattr(oracle, 'uses_map', False):
+            res = (float(cfg.resolution_m) if cfg.resolution_m is not None
+                   else choose_resolution(bool(mask.any()), episode) if episode.resolution_rule == 'seed'
+                   else map_params.resolution_m)
+            occupancy = make_map(dataclasses.replace(map_params, resolution_m=res))
+            occupancy.insert_scan(depth_to_world_points(frame.depth_m, frame.intrinsics, frame.T_world_camera),
+                                  np.array(frame.T_world_camera[:3, 3]))
+        return oracle.plan(frame, mask=mask, occupancy=occupancy).status == 'ok'
+    return graspable
+
+
 class InProcessEpisodeIO:
     """``EpisodeIO`` over a ``SimWorld`` and the cores (see the module docstring).
 
@@ -348,13 +373,10 @@ def run_rollouts(cfgs: list[RolloutConfig | dict], catch: bool = False) -> list[
                 if base.initial_view is not None:
                     initial_view = View.from_arrays(base.initial_view['position'],
                                                     base.initial_view.get('look_at', (0, 0, 0)))
-                else:  # seed §4: rejection sampling until a non-graspable view, with the episode's own oracle and
-                    # detector (the HSV mask can differ from the ground truth), on the very frame the episode starts
-                    # from (SimWorld.sample_initial_view); without the map, whose checks only ever refuse more
-                    detect = target_detector(base.detector, base.detector_params)
-                    initial_view = world.sample_initial_view(
-                        lambda frame: oracle.plan(frame, mask=detect(frame)).status == 'ok',
-                        derived_rng(base.seed, STREAM_INITIAL_VIEW))
+                else:  # seed §4: rejection sampling until a non-graspable view, judged as the episode's first
+                    # grasp plan will judge the very frame it starts from (SimWorld.sample_initial_view)
+                    initial_view = world.sample_initial_view(first_frame_judge(oracle, base),
+                                                             derived_rng(base.seed, STREAM_INITIAL_VIEW))
                 if world.current_view != initial_view:
                     moved = world.move_to(initial_view)
                     if not moved.ok:
