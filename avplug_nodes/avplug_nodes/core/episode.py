@@ -298,6 +298,18 @@ def run_episode(io: EpisodeIO, sphere: ViewSphere, params: ExecutiveParams = Exe
              best=None if plan.best is None else list(plan.best.position))
         return plan
 
+    def plan_with_recovery() -> ViewPlan:
+        """A view plan; when no view gains anything, the seed's recovery: reset the map and plan once more."""
+        plan = plan_view()
+        if plan.status == 'zero_gain':
+            res.recoveries += 1
+            emit('recovery', reason='zero gain: resetting the map')
+            call('reset map', io.reset_map)
+            plan = plan_view()
+            if plan.status == 'zero_gain':
+                raise _Stop(f'{FAILURE_NO_VIEW}: zero gain after a map reset')
+        return plan
+
     try:
         emit('start', max_steps=int(max_steps), sphere=sphere.name)
         first = observe()
@@ -326,14 +338,7 @@ def run_episode(io: EpisodeIO, sphere: ViewSphere, params: ExecutiveParams = Exe
             if res.steps >= max_steps:
                 raise _Stop(FAILURE_STEP_LIMIT.format(h=max_steps))
 
-            plan = plan_view()
-            if plan.status == 'zero_gain':
-                res.recoveries += 1
-                emit('recovery', reason='zero gain: resetting the map')
-                call('reset map', io.reset_map)
-                plan = plan_view()
-                if plan.status == 'zero_gain':
-                    raise _Stop(f'{FAILURE_NO_VIEW}: zero gain after a map reset')
+            plan = plan_with_recovery()
             if plan.status != 'ok' or not plan.views:
                 raise _Stop(f'{FAILURE_NO_VIEW}: planner status {plan.status!r}, {len(plan.views)} views')
 
@@ -342,7 +347,7 @@ def run_episode(io: EpisodeIO, sphere: ViewSphere, params: ExecutiveParams = Exe
             for replan in range(params.refusal_replans + 1):
                 if replan:  # every tried view of the last plan was refused: the planner knows them now
                     emit('replan_after_refusals', refused=len(refusals))
-                    plan = plan_view()
+                    plan = plan_with_recovery()  # without the refused views nothing may gain: the seed's reset
                     if plan.status != 'ok' or not plan.views:
                         break
                 for rank, view in enumerate(plan.views[:max_move_attempts]):
