@@ -135,19 +135,17 @@ def first_frame_judge(oracle, cfg: RolloutConfig) -> Callable[[RGBDFrame], bool]
     (the HSV mask can differ from the ground truth) and, for a map-aware grasp planner, the map of that one frame at
     the resolution the episode gives it (its rule, or the forced one) — the map can offer what the frame alone does
     not (a no-return obstacle in space the frame's own rays crossed)."""
-    from avplug_nodes.core.episode import choose_resolution
+    from avplug_nodes.core.episode import resolution_after_first_frame
 
     detect = target_detector(cfg.detector, cfg.detector_params)
-    map_params = MapParams(**cfg.map_params)
-    episode = ExecutiveParams(**cfg.episode_params)
+    map_params, episode = _episode_params(cfg)
 
     def graspable(frame: RGBDFrame) -> bool:
         mask = detect(frame)
         occupancy = None
-        if getattr(oracle, 'uses_map', False):
-            res = (float(cfg.resolution_m) if cfg.resolution_m is not None
-                   else choose_resolution(bool(mask.any()), episode) if episode.resolution_rule == 'seed'
-                   else map_params.resolution_m)
+        # no map for a frame without the target in view: the planarity planner answers 'not_visible' before using it
+        if getattr(oracle, 'uses_map', False) and mask.any():
+            res = resolution_after_first_frame(True, episode) or map_params.resolution_m
             occupancy = make_map(dataclasses.replace(map_params, resolution_m=res))
             occupancy.insert_scan(depth_to_world_points(frame.depth_m, frame.intrinsics, frame.T_world_camera),
                                   np.array(frame.T_world_camera[:3, 3]))
@@ -411,17 +409,24 @@ def run_rollouts(cfgs: list[RolloutConfig | dict], catch: bool = False) -> list[
     return out  # type: ignore[return-value]
 
 
+def _episode_params(cfg: RolloutConfig) -> tuple[MapParams, ExecutiveParams]:
+    """The map's and the episode loop's parameters of a rollout (a forced resolution: the map has it from the start,
+    the rule is off)."""
+    map_params = MapParams(**cfg.map_params)
+    episode = ExecutiveParams(**{'max_steps': cfg.max_steps, 'execute_grasp': cfg.execute_grasp,
+                                 **cfg.episode_params})
+    if cfg.resolution_m is not None:
+        map_params = dataclasses.replace(map_params, resolution_m=float(cfg.resolution_m))
+        episode = dataclasses.replace(episode, resolution_rule='fixed')
+    return map_params, episode
+
+
 def _run_episode(world, oracle, initial_view: View, cfg: RolloutConfig) -> dict:
     """One policy's episode from the world's current (restored) state; its record (``wall_s``: this episode)."""
     t0 = time.perf_counter()
     if cfg.inject_failure == 'raise':
         raise InjectedFailure(f'injected failure in rollout {cfg.index} (test hook)')
-    map_params = MapParams(**cfg.map_params)
-    episode = ExecutiveParams(**{'max_steps': cfg.max_steps, 'execute_grasp': cfg.execute_grasp,
-                                 **cfg.episode_params})
-    if cfg.resolution_m is not None:  # a forced resolution: the map has it from the start, the rule is off
-        map_params = dataclasses.replace(map_params, resolution_m=float(cfg.resolution_m))
-        episode = dataclasses.replace(episode, resolution_rule='fixed')
+    map_params, episode = _episode_params(cfg)
     io = InProcessEpisodeIO(world, cfg.policy, oracle, derived_rng(cfg.seed, STREAM_PLANNER),
                             detector=cfg.detector, map_params=map_params, planner_params=cfg.planner_params,
                             detector_params=cfg.detector_params, inject_failure=cfg.inject_failure)

@@ -205,7 +205,6 @@ def test_a_wholly_refused_plan_is_planned_again_and_refusals_are_not_steps():
     assert res.to_dict()['refusals'] == 2
 
 
-
 def test_a_replan_after_refusals_that_gains_nothing_resets_the_map_and_goes_on():
     """With the refused views left out, nothing may gain: the re-plan gets the seed's recovery (reset the map, plan
     again) instead of ending the episode as 'move refused' (seen: counter tier 3, realistic sensing, Fetch arm)."""
@@ -216,6 +215,7 @@ def test_a_replan_after_refusals_that_gains_nothing_resets_the_map_and_goes_on()
     assert res.success and res.steps == 1 and res.views[-1] == c
     assert res.refusals == 1 and res.recoveries == 1 and io.refused == [a]
     assert io.calls.count('reset_map') == 1 and len(res.plan_ms) == 3
+
 
 def test_refusal_replans_are_bounded():
     a = view_at(30.0, 10.0)

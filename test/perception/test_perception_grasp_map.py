@@ -194,7 +194,6 @@ def test_grasp_no_return_points_lie_on_the_rays_of_blobs_only(frame):
     assert len(no_return_points(_with_holes(frame, holes).depth_m, K, 0.1, 0.125, 25.0, 2, 0.01)) == 0
 
 
-
 def test_grasp_no_return_blobs_whose_rays_leave_the_known_workcell_do_not_count(frame):
     """With the workcell known, a blob whose rays meet none of its faces (the open room past the table's edge, out of
     the sensor's range) is explained without a surface in front of the camera and gives no obstacle points; a blob
@@ -227,6 +226,7 @@ def test_grasp_no_return_blobs_whose_rays_leave_the_known_workcell_do_not_count(
     assert len(pts) > 0
     np.testing.assert_array_equal(pts, blind_points(blob))  # ... counts as before
     assert len(blind_points(blob | ~on_table, workcell='tabletop', T_world_camera=T)) > 0
+
 
 def test_grasp_a_surface_too_close_to_return_blocks_unless_the_map_knows_it_free(frame):
     """Nothing returns around the box (a surface nearer than the sensor's near limit hides it all): with the

@@ -83,7 +83,6 @@ def test_sim_sample_initial_view_rejects_graspable_views(tabletop):
         w.sample_initial_view(lambda f: True, np.random.default_rng(0), max_tries=5)
 
 
-
 def test_sim_sample_initial_view_next_frame_there_is_the_frame_it_judged():
     """With realistic (noisy) sensing, the frame the episode starts from at the sampled view is the very frame the
     sampler judged non-graspable (the depth-noise stream is rewound), not another noise draw that a grasp planner
@@ -101,6 +100,7 @@ def test_sim_sample_initial_view_next_frame_there_is_the_frame_it_judged():
     np.testing.assert_array_equal(again.depth_m, judged[-1].depth_m)
     np.testing.assert_array_equal(again.rgb, judged[-1].rgb)
     assert not np.array_equal(w.render(v).depth_m, again.depth_m, equal_nan=True)  # later frames: new noise
+
 
 def test_sim_fetch_mode_reaches_and_refuses():
     w = SimWorld(SceneConfig('tabletop', 1, 0, arm_mode='fetch'))

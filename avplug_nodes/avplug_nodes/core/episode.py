@@ -74,6 +74,12 @@ def choose_resolution(target_visible: bool, params: ExecutiveParams = ExecutiveP
     """Map resolution (metres) of a new episode, seed §4: finer when the target starts fully occluded."""
     return params.resolution_partial_m if target_visible else params.resolution_full_m
 
+
+def resolution_after_first_frame(target_visible: bool, params: ExecutiveParams) -> Optional[float]:
+    """The resolution the loop sets after the first observation (``resolution_rule`` 'seed'), or None when the rule
+    is off and the map keeps its own."""
+    return float(choose_resolution(target_visible, params)) if params.resolution_rule == 'seed' else None
+
 # failure reasons (prefixes; details follow after ': ')
 FAILURE_NO_VIEW = 'no view left'
 FAILURE_STEP_LIMIT = 'step limit {h} reached'
@@ -314,8 +320,9 @@ def run_episode(io: EpisodeIO, sphere: ViewSphere, params: ExecutiveParams = Exe
         emit('start', max_steps=int(max_steps), sphere=sphere.name)
         first = observe()
         res.target_initially_visible = bool(first.target_visible)
-        if params.resolution_rule == 'seed':
-            res.resolution_m = float(choose_resolution(first.target_visible, params))
+        chosen = resolution_after_first_frame(bool(first.target_visible), params)
+        if chosen is not None:
+            res.resolution_m = chosen
             call('set map resolution', io.set_map_resolution, res.resolution_m)
             emit('map_resolution', resolution_m=res.resolution_m, target_visible=bool(first.target_visible))
         while True:

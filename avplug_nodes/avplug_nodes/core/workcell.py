@@ -83,8 +83,8 @@ def first_hit_distance_m(name: str, origins_m: np.ndarray, directions: np.ndarra
             c, h = np.asarray(box.centre_m), 0.5 * np.asarray(box.size_m)
             t1, t2 = (c - h - o) * inv, (c + h - o) * inv
             # a ray parallel to a slab and inside it gives nan (0 * inf): no bound from that axis
-            t_in = np.nanmax(np.where(np.isnan(t1), -np.inf, np.minimum(t1, t2)), axis=1)
-            t_out = np.nanmin(np.where(np.isnan(t1), np.inf, np.maximum(t1, t2)), axis=1)
+            t_in = np.where(np.isnan(t1), -np.inf, np.minimum(t1, t2)).max(axis=1)
+            t_out = np.where(np.isnan(t1), np.inf, np.maximum(t1, t2)).min(axis=1)
             t = np.where(t_in > 0.0, t_in, 0.0)  # an origin inside the box: it is hit at once
             hit = (t_out >= t_in) & (t_out > 0.0)
             best = np.where(hit & (t < best), t, best)
