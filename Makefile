@@ -12,6 +12,9 @@ POLICY ?= avplug
 LIVE ?=
 LIVE_PORT ?=
 SIM_TIME ?=
+# SENSING=realistic: the structured-light sensor model (the grasp planner gets its near limit); ARM=fetch: Fetch IK
+SENSING ?= ideal
+ARM ?= floating
 BENCH_OUT ?= bench_out
 # the 25 slowest tests are listed after the summary: where the suite's time goes, on every CI run
 PYTEST_ARGS ?= --durations=25
@@ -33,6 +36,7 @@ test: venv
 
 demo: venv
 	@bash ros_ws/run_graph.sh --scene $(SCENE) --tier $(TIER) --seed $(SEED) --policy $(POLICY) --target $(TARGET) \
+	  --sensing $(SENSING) --arm $(ARM) \
 	  $(if $(filter 1,$(LIVE)),--live $(if $(LIVE_PORT),--live-port $(LIVE_PORT))) $(if $(filter 1,$(SIM_TIME)),--use-sim-time)
 
 bench: venv

@@ -6,8 +6,14 @@
 #                            [--params FILE] [--timeout S] [--grace S] [--no-bag] [--no-report] [--respawn]
 #                            [--mode auto|venv|ros2] [--live] [--live-port N]
 #                            [--target a19_bulb|mug|cracker_box|mustard_bottle] [--use-sim-time]
+#                            [--sensing ideal|realistic] [--arm floating|fetch]
 #   --policy    avplug | gridsearch | random | nbv (the view_planner's policy)
 #   --target    the known target: sim_bridge places it, view_planner gets its packaged model (default a19_bulb)
+#   --sensing   realistic: sim_bridge's structured-light sensor model (depth noise, quantization, holes, varied
+#               lighting), and the grasp planner gets that sensor's settings (its near limit:
+#               avplug_msgs_py.sensor_spec) as one configures it for a real camera; ideal (default): exact depth
+#   --arm       fetch: sim_bridge moves the camera with the Fetch arm's IK and refuses unreachable views (the
+#               executive tries the next-ranked view); floating (default): the seed's floating tool
 #   --use-sim-time  every node (and the recorder) runs on simulated time: sim_bridge publishes /clock, frames and
 #               bag times are simulated (a move lasts its length over sim_bridge's tool_speed_m_s)
 #   --mode      venv: the console scripts of .venv/bin; ros2: `ros2 run <pkg> <exe>` from a sourced, colcon-built
@@ -39,6 +45,7 @@ ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 VENV_BIN="$ROOT/.venv/bin"
 
 SCENE=tabletop TIER=1 SEED=0 POLICY=avplug TARGET=a19_bulb OUT='' PARAMS='' MODE=auto SIM_TIME=false
+SENSING=ideal ARM=floating
 TIMEOUT_S=120 GRACE_S=5 BAG=1 REPORT=1 RESPAWN=0 LIVE=0 LIVE_PORT=8765
 
 die() { echo "run_graph.sh: $*" >&2; exit 2; }
@@ -50,6 +57,8 @@ while [ $# -gt 0 ]; do
     --policy) POLICY="${2:-}"; shift 2 || die "--policy needs a value" ;;
     --target) TARGET="${2:-}"; shift 2 || die "--target needs a value" ;;
     --use-sim-time) SIM_TIME=true; shift ;;
+    --sensing) SENSING="${2:-}"; shift 2 || die "--sensing needs a value" ;;
+    --arm) ARM="${2:-}"; shift 2 || die "--arm needs a value" ;;
     --out) OUT="${2:-}"; shift 2 || die "--out needs a value" ;;
     --params) PARAMS="${2:-}"; shift 2 || die "--params needs a value" ;;
     --timeout) TIMEOUT_S="${2:-}"; shift 2 || die "--timeout needs a value" ;;
@@ -69,6 +78,8 @@ case "$TIER" in 1|2|3) ;; *) die "--tier must be 1, 2 or 3, got '$TIER'" ;; esac
 [[ "$SEED" =~ ^[0-9]+$ ]] || die "--seed must be a non-negative integer, got '$SEED'"
 case "$POLICY" in avplug|gridsearch|random|nbv) ;; *) die "--policy must be avplug, gridsearch, random or nbv, got '$POLICY'" ;; esac
 case "$TARGET" in a19_bulb|mug|cracker_box|mustard_bottle) ;; *) die "--target must be a19_bulb, mug, cracker_box or mustard_bottle, got '$TARGET'" ;; esac
+case "$SENSING" in ideal|realistic) ;; *) die "--sensing must be ideal or realistic, got '$SENSING'" ;; esac
+case "$ARM" in floating|fetch) ;; *) die "--arm must be floating or fetch, got '$ARM'" ;; esac
 [[ "$TIMEOUT_S" =~ ^[0-9]+$ ]] && [ "$TIMEOUT_S" -gt 0 ] || die "--timeout must be a positive integer (s), got '$TIMEOUT_S'"
 [[ "$GRACE_S" =~ ^[0-9]+$ ]] || die "--grace must be a non-negative integer (s), got '$GRACE_S'"
 case "$MODE" in auto|venv|ros2) ;; *) die "--mode must be auto, venv or ros2, got '$MODE'" ;; esac
@@ -99,6 +110,13 @@ else
   LIVE_EXE="$VENV_BIN/avplug_live"
 fi
 [ -f "$PARAMS" ] || die "params file not found: $PARAMS"
+SENSOR_GRASP_P=()  # the grasp planner's settings for the realistic sensor: one place, a module that imports nothing
+if [ "$SENSING" = realistic ]; then
+  SENSOR_GRASP_TEXT="$("$PY" -c 'from avplug_msgs_py.sensor_spec import NOISY_SENSOR_GRASP_PARAMS as p
+print(" ".join(f"-p {k}:={v}" for k, v in p.items()))')" ||
+    die "--sensing realistic: avplug_msgs_py.sensor_spec is not importable with $PY"
+  read -ra SENSOR_GRASP_P <<< "$SENSOR_GRASP_TEXT"
+fi
 [ "$LIVE" = 0 ] || [ -x "$LIVE_EXE" ] || die "--live: the live view executable avplug_live is not installed ($LIVE_EXE not found)"
 
 exe_argv() {  # exe_argv PKG EXE [ARGS...] -> ARGV (the executable of a package, either mode)
@@ -265,9 +283,10 @@ stop_all() {  # every child at once (the executive has finished: the recorder ha
 }
 
 final_json() {  # final_json EXIT_CODE FAILURE_OVERRIDE: the CONTRACT line, last on stdout
-  "$PY" - "$RESULT" "$SCENE" "$TIER" "$SEED" "$POLICY" "$BAG_PATH_OUT" "$REPORT_PATH" "$2" "$TARGET" <<'EOF'
+  "$PY" - "$RESULT" "$SCENE" "$TIER" "$SEED" "$POLICY" "$BAG_PATH_OUT" "$REPORT_PATH" "$2" "$TARGET" "$SENSING" \
+    "$ARM" <<'EOF'
 import json, sys
-path, scene, tier, seed, policy, bag, report, failure, target = sys.argv[1:10]
+path, scene, tier, seed, policy, bag, report, failure, target, sensing, arm = sys.argv[1:12]
 try:
     with open(path) as f:
         r = json.load(f)
@@ -278,6 +297,7 @@ out = {'success': bool(r.get('success', False)) and not failure, 'grasp_found': 
        'steps': int(r.get('steps', 0)), 'distance_m': round(float(r.get('distance_m', 0.0)), 4),
        'plan_ms_median': None if r.get('plan_ms_median') is None else round(float(r['plan_ms_median']), 2),
        'scene': scene, 'tier': int(tier), 'seed': int(seed), 'policy': policy, 'target': target,
+       'sensing': sensing, 'arm': arm,
        'bag': bag or None, 'report': report or None}
 reason = failure or r.get('failure') or (None if r else 'no result from arm_executive')
 if reason:
@@ -288,17 +308,20 @@ EOF
 
 BAG_PATH_OUT=''
 T0=$SECONDS
-echo "run_graph.sh: scene=$SCENE tier=$TIER seed=$SEED policy=$POLICY mode=$MODE ROS_DOMAIN_ID=${ROS_DOMAIN_ID:-}" \
+echo "run_graph.sh: scene=$SCENE tier=$TIER seed=$SEED policy=$POLICY sensing=$SENSING arm=$ARM mode=$MODE ROS_DOMAIN_ID=${ROS_DOMAIN_ID:-}" \
      "RMW_IMPLEMENTATION=$RMW_IMPLEMENTATION FASTRTPS_DEFAULT_PROFILES_FILE=${FASTRTPS_DEFAULT_PROFILES_FILE:-} out=$OUT" >&2
 
 start_node() {  # start_node PKG EXE
   node_argv "$1" "$2"
   start_child "$2" "${ARGV[@]}"
 }
-start_node sim_bridge sim_bridge
+node_argv sim_bridge sim_bridge -p "sensing:=$SENSING" -p "arm_mode:=$ARM"
+start_child sim_bridge "${ARGV[@]}"
 start_node avplug_nodes octree_mapper
 start_node avplug_nodes target_detector
-node_argv avplug_nodes suction_grasp_planner -p "workcell:=$SCENE"  # the robot knows its fixed surroundings
+GRASP_P=(-p "workcell:=$SCENE")  # the robot knows its fixed surroundings
+GRASP_P+=("${SENSOR_GRASP_P[@]}")  # and, with the realistic sensor, that sensor's settings
+node_argv avplug_nodes suction_grasp_planner "${GRASP_P[@]}"
 start_child suction_grasp_planner "${ARGV[@]}"
 start_node avplug_nodes view_planner
 if [ "$LIVE" = 1 ]; then  # the live view: started before the executive, so it sees the whole episode

@@ -1,16 +1,20 @@
 """AVPLUG's node graph for ``ros2 launch`` on a real ROS 2 Jazzy install (after colcon build and sourcing).
 
     ros2 launch avplug_nodes avplug.launch.py [scene:=tabletop|counter] [tier:=1|2|3] [seed:=N]
-        [policy:=avplug|gridsearch|random|nbv] [params_file:=FILE] [use_sim_time:=false] [respawn:=false]
-        [result_path:=FILE] [live:=false] [live_port:=8765] [bag:=false] [bag_dir:=DIR]
+        [policy:=avplug|gridsearch|random|nbv] [target:=a19_bulb|mug|cracker_box|mustard_bottle]
+        [sensing:=ideal|realistic] [arm:=floating|fetch] [params_file:=FILE] [use_sim_time:=false]
+        [respawn:=false] [result_path:=FILE] [live:=false] [live_port:=8765] [bag:=false] [bag_dir:=DIR]
 
 The same graph as ``ros_ws/run_graph.sh`` (``make demo``): sim_bridge and the five avplug_nodes nodes, each its own
 process, all with one parameters file (the installed share/avplug_nodes/config/avplug.yaml unless ``params_file``)
-plus the episode's scene / tier / seed / policy and use_sim_time; the grasp planner's ``workcell`` is the scene, as
-the launcher passes it. When arm_executive has finished its episode the launch shuts down. A node that dies ends the
-launch too, unless ``respawn:=true`` (then it is started again, as ``run_graph.sh --respawn`` does). ``live:=true``
-also starts the live view (``avplug_live``, parameter ``port``); ``bag:=true`` records the episode with
-``avplug-bag record --out <bag_dir>`` (rosbag2, MCAP).
+plus the episode's scene / tier / seed / policy / target and use_sim_time; the grasp planner's ``workcell`` is the
+scene, as the launcher passes it. ``sensing`` and ``arm`` are sim_bridge's ``sensing`` and ``arm_mode``; with
+``sensing:=realistic`` the grasp planner gets that sensor's settings (``avplug_msgs_py.sensor_spec``: the near
+limit; each 0 = off with the ideal sensor), as run_graph.sh --sensing realistic gives them. When
+arm_executive has finished its episode the launch shuts down. A node that dies ends the launch too, unless
+``respawn:=true`` (then it is started again, as ``run_graph.sh --respawn`` does). ``live:=true`` also starts the
+live view (``avplug_live``, parameter ``port``); ``bag:=true`` records the episode with ``avplug-bag record --out
+<bag_dir>`` (rosbag2, MCAP).
 
 Environment: FASTRTPS_DEFAULT_PROFILES_FILE is set to avplug_msgs_py's Fast DDS profile (a 128 MB shared-memory
 segment for camera-sized messages; see the file) and RMW_IMPLEMENTATION to rmw_fastrtps_cpp, each unless already
@@ -28,10 +32,12 @@ from launch.actions import (DeclareLaunchArgument, ExecuteProcess, LogInfo, Regi
                             SetEnvironmentVariable, Shutdown)
 from launch.conditions import IfCondition, UnlessCondition
 from launch.event_handlers import OnProcessExit
-from launch.substitutions import EnvironmentVariable, LaunchConfiguration
+from launch.substitutions import EnvironmentVariable, LaunchConfiguration, PythonExpression
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
 from launch_ros.substitutions import ExecutableInPackage
+
+from avplug_msgs_py.sensor_spec import NOISY_SENSOR_GRASP_PARAMS
 
 RESPAWN_DELAY_S = 1.0  # also lets the shutdown after a finished episode arrive before a respawn would
 
@@ -66,6 +72,13 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument('seed', default_value='0', description='scene seed (non-negative integer)'),
         DeclareLaunchArgument('policy', default_value='avplug', choices=['avplug', 'gridsearch', 'random', 'nbv'],
                               description="the view_planner's policy"),
+        DeclareLaunchArgument('target', default_value='a19_bulb',
+                              choices=['a19_bulb', 'mug', 'cracker_box', 'mustard_bottle'],
+                              description='the known target (sim_bridge places it, view_planner plans with its model)'),
+        DeclareLaunchArgument('sensing', default_value='ideal', choices=['ideal', 'realistic'],
+                              description="sim_bridge's sensor model (realistic: the grasp planner's near limit too)"),
+        DeclareLaunchArgument('arm', default_value='floating', choices=['floating', 'fetch'],
+                              description="sim_bridge's arm_mode (fetch: IK, unreachable views refused)"),
         DeclareLaunchArgument('params_file', default_value=default_params,
                               description='the parameters file every node gets'),
         DeclareLaunchArgument('use_sim_time', default_value='false', choices=bools,
@@ -102,18 +115,26 @@ def generate_launch_description() -> LaunchDescription:
         'tier': ParameterValue(LaunchConfiguration('tier'), value_type=int),
         'seed': ParameterValue(LaunchConfiguration('seed'), value_type=int),
         'policy': ParameterValue(LaunchConfiguration('policy'), value_type=str),
+        'target': ParameterValue(LaunchConfiguration('target'), value_type=str),
         'use_sim_time': ParameterValue(LaunchConfiguration('use_sim_time'), value_type=bool),
     }
 
     sim_bridge = Node(package='sim_bridge', executable='sim_bridge', output='screen',
-                      parameters=[params_file, episode], respawn=respawn, respawn_delay=RESPAWN_DELAY_S)
+                      parameters=[params_file, episode,
+                                  {'sensing': ParameterValue(LaunchConfiguration('sensing'), value_type=str),
+                                   'arm_mode': ParameterValue(LaunchConfiguration('arm'), value_type=str)}],
+                      respawn=respawn, respawn_delay=RESPAWN_DELAY_S)
+    # the grasp planner's settings for the realistic sensor (its near limit), else 0 (each one off)
+    sensor_grasp = {key: ParameterValue(PythonExpression([f"{value!r} if '", LaunchConfiguration('sensing'),
+                                                          "' == 'realistic' else 0"]), value_type=type(value))
+                    for key, value in NOISY_SENSOR_GRASP_PARAMS.items()}
     octree_mapper = Node(package='avplug_nodes', executable='octree_mapper', output='screen',
                          parameters=[params_file, episode], respawn=respawn, respawn_delay=RESPAWN_DELAY_S)
     target_detector = Node(package='avplug_nodes', executable='target_detector', output='screen',
                            parameters=[params_file, episode], respawn=respawn, respawn_delay=RESPAWN_DELAY_S)
     suction_grasp_planner = Node(  # the robot knows its fixed surroundings: the scene's workcell
         package='avplug_nodes', executable='suction_grasp_planner', output='screen',
-        parameters=[params_file, episode, {'workcell': ParameterValue(scene, value_type=str)}],
+        parameters=[params_file, episode, {'workcell': ParameterValue(scene, value_type=str)}, sensor_grasp],
         respawn=respawn, respawn_delay=RESPAWN_DELAY_S)
     view_planner = Node(package='avplug_nodes', executable='view_planner', output='screen',
                         parameters=[params_file, episode], respawn=respawn, respawn_delay=RESPAWN_DELAY_S)

@@ -14,8 +14,9 @@ first), so the episode loop treats them alike:
   ground-truth mask unless one is given), with the episode's occupancy map and the scene's workcell for its
   approach and lift checks: what the node graph decides with.
 
-``is_graspable(frame)`` is the rejection test of the start-view sampler (seed §4: "We also randomize the initial camera
-view by rejection sampling until a non-graspable view is found"), with the same oracle the episode uses.
+The start-view sampler's rejection test (seed §4: "We also randomize the initial camera view by rejection sampling
+until a non-graspable view is found") asks the same oracle the episode uses, through
+``sim_bridge.robot_side.first_frame_judge``.
 """
 from __future__ import annotations
 
@@ -108,5 +109,6 @@ class SimGraspOracle:
         return self._q
 
     def is_graspable(self, frame: RGBDFrame) -> bool:
-        """The start-view sampler's rejection test: ``plan(frame)`` is 'ok'."""
+        """``plan(frame)`` is 'ok' from the frame alone: the ground-truth mask and no map (for the Dex-Net 3.0
+        oracle, exactly the episode's test; the planarity planner as the graph judges: ``first_frame_judge``)."""
         return self.plan(frame).status == 'ok'

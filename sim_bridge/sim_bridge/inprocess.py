@@ -46,10 +46,11 @@ from avplug_nodes.core.policies import POLICIES, make_view_planner
 from avplug_nodes.core.view_planner import AvplugParams
 from avplug_nodes.core.sphere import View
 from avplug_nodes.core.types import GraspPlanResult, RGBDFrame, SuctionGrasp, ViewPlan
+from sim_bridge import robot_side
 from sim_bridge.objects import TARGET_OBJECT
+from sim_bridge.robot_side import target_detector
 from sim_bridge.seeding import STREAM_INITIAL_VIEW, STREAM_PLANNER, derived_rng
 
-DETECTORS = ('ground_truth', 'hsv')
 ORACLES = ('dexnet3', 'planarity')
 DEFAULT_ORACLE = 'dexnet3'  # the seed's simulation protocol
 INJECT_FAILURES = ('raise', 'move', 'exit', 'sigint')
@@ -113,44 +114,12 @@ class RolloutConfig:
         return RolloutConfig(**d)
 
 
-def target_detector(detector: str, detector_params: Optional[dict] = None) -> Callable[[RGBDFrame], np.ndarray]:
-    """frame -> boolean target mask: the frame's ground-truth mask, or the HSV detector on its colour image."""
-    if detector not in DETECTORS:
-        raise ValueError(f'detector must be one of {DETECTORS}, got {detector!r}')
-    if detector == 'hsv':
-        from avplug_nodes.core.target_detection import HsvParams, HsvTargetDetector
-
-        hsv = HsvTargetDetector(HsvParams(**(detector_params or {})))
-        return lambda frame: np.asarray(hsv.detect(frame.rgb), dtype=bool)
-
-    def ground_truth(frame: RGBDFrame) -> np.ndarray:
-        if frame.target_mask_gt is None:
-            raise RuntimeError('ground-truth detection asked for, but the frame carries no target_mask_gt')
-        return np.asarray(frame.target_mask_gt, dtype=bool)
-    return ground_truth
-
-
 def first_frame_judge(oracle, cfg: RolloutConfig) -> Callable[[RGBDFrame], bool]:
-    """frame -> whether an episode of ``cfg`` whose first frame this is finds a grasp at once: the same detector
-    (the HSV mask can differ from the ground truth) and, for a map-aware grasp planner, the map of that one frame at
-    the resolution the episode gives it (its rule, or the forced one) — the map can offer what the frame alone does
-    not (a no-return obstacle in space the frame's own rays crossed)."""
-    from avplug_nodes.core.episode import resolution_after_first_frame
-
-    detect = target_detector(cfg.detector, cfg.detector_params)
+    """The start-view sampler's rejection test for a rollout of ``cfg`` (``robot_side.first_frame_judge`` with the
+    rollout's detector, map and loop parameters)."""
     map_params, episode = _episode_params(cfg)
-
-    def graspable(frame: RGBDFrame) -> bool:
-        mask = detect(frame)
-        occupancy = None
-        # no map for a frame without the target in view: the planarity planner answers 'not_visible' before using it
-        if getattr(oracle, 'uses_map', False) and mask.any():
-            res = resolution_after_first_frame(True, episode) or map_params.resolution_m
-            occupancy = make_map(dataclasses.replace(map_params, resolution_m=res))
-            occupancy.insert_scan(depth_to_world_points(frame.depth_m, frame.intrinsics, frame.T_world_camera),
-                                  np.array(frame.T_world_camera[:3, 3]))
-        return oracle.plan(frame, mask=mask, occupancy=occupancy).status == 'ok'
-    return graspable
+    return robot_side.first_frame_judge(oracle, target_detector(cfg.detector, cfg.detector_params), map_params,
+                                        episode)
 
 
 class InProcessEpisodeIO:
@@ -344,9 +313,7 @@ def run_rollouts(cfgs: list[RolloutConfig | dict], catch: bool = False) -> list[
         differ = [k for k in SHARED_FIELDS if d[k] != first[k]]
         if differ:
             raise ValueError(f'run_rollouts: the configs of one group differ in {differ}')
-    from avplug_nodes.core.suction_grasp import SuctionGraspParams
     from sim_bridge.grasp_oracle import SimGraspOracle
-    from sim_bridge.sensing import SensingParams
     from sim_bridge.world import SceneConfig, SimWorld  # SceneConfig is re-exported there
 
     base = valid[0]
@@ -363,11 +330,8 @@ def run_rollouts(cfgs: list[RolloutConfig | dict], catch: bool = False) -> list[
         checkpoint, initial_view, setup_error = None, None, None
         try:
             if world.scene.settled:
-                # the robot-side planner knows its workcell (core.workcell), as the graph's does (run_graph.sh), and,
-                # with the realistic sensor, that sensor's near limit, as one configures it for a real camera
-                near = {'sensor_near_m': SensingParams().near_m} if base.sensing == 'realistic' else {}
-                grasp_kwargs = {'workcell': world.scene.scene_kind, **near, **base.grasp_params}
-                oracle = SimGraspOracle(world, base.oracle, planarity=SuctionGraspParams(**grasp_kwargs))
+                planarity = robot_side.robot_grasp_params(world.scene.scene_kind, base.sensing, base.grasp_params)
+                oracle = SimGraspOracle(world, base.oracle, planarity=planarity)
                 if base.initial_view is not None:
                     initial_view = View.from_arrays(base.initial_view['position'],
                                                     base.initial_view.get('look_at', (0, 0, 0)))

@@ -14,7 +14,10 @@ tier's known target; a scene file names its own), ``scene_file`` ('' = none), ``
 ``arm_mode`` ('floating' | 'fetch'),
 ``idle_rate_hz`` (1.0; 0 = off), ``depth_noise_std_m`` (0.0), ``initial_view`` ('sample': rejection sampling until
 ``start_view_oracle`` — the planarity planner by default, or 'dexnet3' — calls the view non-graspable; or
-'theta_deg,phi_deg,cx_m,cy_m').
+'theta_deg,phi_deg,cx_m,cy_m'). The planarity judge decides as the graph's first grasp plan will
+(``sim_bridge.robot_side.first_frame_judge``): the mask of ``start_view_detector`` ('hsv', the target_detector's
+default), the scene's workcell and, with realistic sensing, the sensor's near limit (as ``run_graph.sh --sensing
+realistic`` configures the grasp planner), and the map of that one frame at the executive's default resolution rule.
 
 Simulated time: with rclpy's ``use_sim_time`` set (``-p use_sim_time:=true``, as on every node of the graph), the
 node publishes ``/clock`` (``rosgraph_msgs/Clock``) from a ``SimClock`` (``sim_bridge.sim_clock``: real time while
@@ -47,12 +50,15 @@ from avplug_msgs_py.pose import matrix_to_pose_stamped
 from avplug_msgs_py.qos import CAMERA_PUBLISHER_QOS, CLOCK_QOS, LATCHED_QOS
 from avplug_msgs_py.stamps import ns_to_stamp
 from avplug_msgs_py.status import json_to_string_msg
+from avplug_nodes.core.episode import ExecutiveParams
+from avplug_nodes.core.occupancy_map import MapParams
 from avplug_nodes.core.params import check_fields, param
 from avplug_nodes.core.sphere import View
 from avplug_nodes.core.types import SuctionGrasp
 from avplug_nodes.node_runner import ParameterError, declare_params, run_node, steady_timer
 from sim_bridge.grasp_oracle import ORACLES, SimGraspOracle
 from sim_bridge.objects import TARGET_KINDS, TARGET_OBJECT
+from sim_bridge.robot_side import DETECTORS, first_frame_judge, robot_grasp_params, target_detector
 from sim_bridge.scene import ARM_MODES, SCENES
 from sim_bridge.seeding import STREAM_INITIAL_VIEW, derived_rng
 from sim_bridge.sim_clock import SimClock
@@ -81,6 +87,9 @@ class SimBridgeParams:
     start_view_oracle: str = param('planarity', "who says 'non-graspable' when sampling the initial view: the graph's "
                                                 "own planarity planner, or the seed's 'dexnet3' oracle",
                                    choices=ORACLES)
+    start_view_detector: str = param('hsv', "the target mask the start-view judge gives the planarity planner: 'hsv' "
+                                            "(the graph's target_detector) or 'ground_truth' (set it with that "
+                                            'node\'s use_ground_truth_mask:=true)', choices=DETECTORS)
     clock_rate_hz: float = param(50.0, '/clock publication rate under use_sim_time (Hz, steady clock)', low=1.0,
                                  high=1000.0)
     real_time_factor: float = param(1.0, 'simulated seconds per wall second while the world stands still '
@@ -194,9 +203,13 @@ class SimBridge(Node):
         else:
             self.world.reset(cfg)
         view = parse_initial_view(self.params.initial_view, self.world.sphere)
-        if view is None:  # the initial view's rejection test (seed §4)
-            oracle = SimGraspOracle(self.world, self.params.start_view_oracle)
-            view = self.world.sample_initial_view(oracle.is_graspable, derived_rng(cfg.seed, STREAM_INITIAL_VIEW))
+        if view is None:  # the initial view's rejection test (seed §4), judged as the graph's first grasp plan will
+            # judge that frame: its detector, its planner's settings, the map of the one frame (robot_side)
+            planarity = robot_grasp_params(self.world.scene.scene_kind, cfg.sensing)
+            oracle = SimGraspOracle(self.world, self.params.start_view_oracle, planarity=planarity)
+            judge = first_frame_judge(oracle, target_detector(self.params.start_view_detector), MapParams(),
+                                      ExecutiveParams())
+            view = self.world.sample_initial_view(judge, derived_rng(cfg.seed, STREAM_INITIAL_VIEW))
         res = self.world.move_to(view)
         if not res.ok:
             raise RuntimeError(f'initial view refused: {res.reason}')

@@ -57,6 +57,7 @@ import open3d as o3d
 from scipy.special import ndtri
 
 from avplug_msgs_py.camera_model import CameraIntrinsics
+from avplug_msgs_py.sensor_spec import CARMINE_FAR_M, CARMINE_NEAR_M
 
 SENSING_MODES = ('ideal', 'realistic')
 # SceneConfig.seed -> the scene's lighting through its own stream, numpy.random.default_rng([seed, LIGHTING_STREAM]):
@@ -123,8 +124,8 @@ class SensingParams:
     """
 
     mode: str = 'ideal'
-    near_m: float = 0.35
-    far_m: float = 1.4
+    near_m: float = CARMINE_NEAR_M
+    far_m: float = CARMINE_FAR_M
     baseline_m: float = 0.075
     projector_side: int = 1
     disparity_subpixel: int = 8

@@ -18,7 +18,7 @@ LAUNCH_FILE = ROOT / 'avplug_nodes' / 'launch' / 'avplug.launch.py'
 LAUNCHER = ROOT / 'ros_ws' / 'run_graph.sh'
 PARAMS_SRC = ROOT / 'avplug_nodes' / 'avplug_nodes' / 'config' / 'avplug.yaml'
 PROFILE_SRC = ROOT / 'avplug_msgs_py' / 'avplug_msgs_py' / 'config' / 'fastdds_large_data.xml'
-EPISODE_KEYS = {'scene', 'tier', 'seed', 'policy', 'use_sim_time'}
+EPISODE_KEYS = {'scene', 'tier', 'seed', 'policy', 'target', 'use_sim_time'}
 
 
 def console_scripts(package: str) -> set[str]:
@@ -97,11 +97,12 @@ def _run_graph_nodes() -> set[tuple[str, str]]:
 
 def _run_graph_defaults() -> dict[str, str]:
     text = LAUNCHER.read_text()
-    line = next(ln for ln in text.splitlines() if ln.startswith('SCENE='))
-    defaults = dict(kv.split('=', 1) for kv in line.split())
+    lines = [ln for ln in text.splitlines() if ln.startswith(('SCENE=', 'SENSING='))]
+    defaults = dict(kv.split('=', 1) for ln in lines for kv in ln.split())
     live = re.search(r'\bLIVE_PORT=(\d+)', text)
     return {'scene': defaults['SCENE'], 'tier': defaults['TIER'], 'seed': defaults['SEED'],
-            'policy': defaults['POLICY'], 'live_port': live.group(1) if live else None}
+            'policy': defaults['POLICY'], 'target': defaults['TARGET'], 'sensing': defaults['SENSING'],
+            'arm': defaults['ARM'], 'live_port': live.group(1) if live else None}
 
 
 def _run_graph_choices(var: str) -> list[str]:
@@ -182,19 +183,38 @@ def test_node_specific_parameters_match_run_graph():
     def extra(exe: str) -> dict[str, ast.AST]:
         out = {}
         for d in _kw(nodes[exe], 'parameters').elts[2:]:
+            if isinstance(d, ast.Name):  # a dict built from the sensor's settings (see below)
+                out[d.id] = names[d.id]
+                continue
             assert isinstance(d, ast.Dict), exe
             out |= {_const(k): v for k, v in zip(d.keys, d.values)}
         return out
 
     text = LAUNCHER.read_text()
-    assert re.search(r'node_argv avplug_nodes suction_grasp_planner -p "workcell:=\$SCENE"', text)
-    assert set(extra('suction_grasp_planner')) == {'workcell'}
+    assert re.search(r'GRASP_P=\(-p "workcell:=\$SCENE"\)', text)
+    assert re.search(r'GRASP_P\+=\("\$\{SENSOR_GRASP_P\[@\]\}"\)', text)
+    assert 'from avplug_msgs_py.sensor_spec import NOISY_SENSOR_GRASP_PARAMS' in text
+    assert re.search(r'if \[ "\$SENSING" = realistic \]; then\n  SENSOR_GRASP_TEXT=', text)
+    assert re.search(r'node_argv avplug_nodes suction_grasp_planner "\$\{GRASP_P\[@\]\}"', text)
+    assert set(extra('suction_grasp_planner')) == {'workcell', 'sensor_grasp'}
     assert _refers_to_config(extra('suction_grasp_planner')['workcell'], 'scene', names)
+    # the sensor's settings: each NOISY_SENSOR_GRASP_PARAMS value with sensing:=realistic, else 0 (run_graph.sh
+    # omits them then)
+    comp = extra('suction_grasp_planner')['sensor_grasp']
+    assert isinstance(comp, ast.DictComp) and 'NOISY_SENSOR_GRASP_PARAMS.items()' in ast.unparse(comp.generators[0])
+    expr = comp.value.args[0]
+    assert _func_name(expr) == 'PythonExpression'
+    assert any(_is_launch_config(p, 'sensing') for p in expr.args[0].elts)
+    assert "== 'realistic' else 0" in ast.unparse(expr)
+    assert re.search(r'node_argv sim_bridge sim_bridge -p "sensing:=\$SENSING" -p "arm_mode:=\$ARM"', text)
+    assert set(extra('sim_bridge')) == {'sensing', 'arm_mode'}
+    assert _refers_to_config(extra('sim_bridge')['sensing'], 'sensing', names)
+    assert _refers_to_config(extra('sim_bridge')['arm_mode'], 'arm', names)
     assert re.search(r'node_argv avplug_nodes avplug_live -p "port:=\$LIVE_PORT"', text)
     assert set(extra('avplug_live')) == {'port'}
     assert _refers_to_config(extra('avplug_live')['port'], 'live_port', names)
     assert set(extra('arm_executive')) == {'result_path'}
-    for exe in ('sim_bridge', 'octree_mapper', 'target_detector', 'view_planner'):
+    for exe in ('octree_mapper', 'target_detector', 'view_planner'):
         assert extra(exe) == {}, exe
     # the live view only with live:=true, the recorder only with bag:=true
     cond = _kw(nodes['avplug_live'], 'condition')
@@ -209,14 +229,16 @@ def test_node_specific_parameters_match_run_graph():
 def test_launch_arguments_and_defaults_match_run_graph():
     tree = _tree()
     args = _launch_arguments(tree)
-    for name in ('scene', 'tier', 'seed', 'policy', 'params_file', 'use_sim_time', 'respawn', 'live', 'live_port'):
+    for name in ('scene', 'tier', 'seed', 'policy', 'target', 'sensing', 'arm', 'params_file', 'use_sim_time',
+                 'respawn', 'live', 'live_port'):
         assert name in args, f'launch argument {name} not declared'
     defaults = _run_graph_defaults()
     for name, value in defaults.items():
         assert _const(_kw(args[name], 'default_value')) == value, name
     for name in ('use_sim_time', 'respawn', 'live'):
         assert _const(_kw(args[name], 'default_value')) == 'false', name
-    for name, var in (('scene', 'SCENE'), ('tier', 'TIER'), ('policy', 'POLICY')):
+    for name, var in (('scene', 'SCENE'), ('tier', 'TIER'), ('policy', 'POLICY'), ('target', 'TARGET'),
+                      ('sensing', 'SENSING'), ('arm', 'ARM')):
         choices = _kw(args[name], 'choices')
         assert [_const(c) for c in choices.elts] == _run_graph_choices(var), name
     # params_file defaults to the installed share/avplug_nodes/config/avplug.yaml (as run_graph.sh --mode ros2)

@@ -16,6 +16,8 @@ LAUNCHER = ROOT / 'ros_ws' / 'run_graph.sh'
     (['--seed', '-3'], '--seed must be a non-negative integer'),
     (['--policy', 'teleport'], '--policy must be avplug, gridsearch, random or nbv'),
     (['--timeout', '0'], '--timeout must be a positive integer'),
+    (['--sensing', 'lidar'], '--sensing must be ideal or realistic'),
+    (['--arm', 'ur5'], '--arm must be floating or fetch'),
     (['--params', '/nonexistent/avplug.yaml'], 'params file not found'),
     (['--frobnicate'], "unknown argument '--frobnicate'"),
 ])
@@ -32,5 +34,5 @@ def test_graph_launcher_rejects_bad_arguments(args, needle, tmp_path):
 def test_graph_launcher_help_lists_the_options():
     proc = subprocess.run(['bash', str(LAUNCHER), '--help'], capture_output=True, text=True, timeout=30)
     assert proc.returncode == 0
-    for opt in ('--scene', '--tier', '--seed', '--policy', '--out', '--timeout'):
+    for opt in ('--scene', '--tier', '--seed', '--policy', '--out', '--timeout', '--sensing', '--arm'):
         assert opt in proc.stdout

@@ -139,3 +139,40 @@ def test_sim_node_publishes_clock_and_stamps_frames_on_simulated_time(node_proce
     assert ros_node.spin_until(lambda: clocks[-1] >= stamp and any(stamp_to_ns(p.header.stamp) == stamp
                                                                    for p in poses), 30.0)
     assert stamp < 10**12
+
+
+def test_sim_node_realistic_fetch_starts_where_the_bench_starts(node_processes, ros_node):
+    """Graph mode with ``sensing:=realistic arm_mode:=fetch`` (issue 12): the published frames are the realistic
+    sensor's (holes, no return nearer than its near limit), the joints are Fetch's, and the sampled start view is the
+    one the in-process benchmark starts the same scene from: both judge it as the episode's first grasp plan will
+    (sim_bridge.robot_side.first_frame_judge: the HSV mask, the workcell and near limit, the frame's map)."""
+    from sim_bridge.inprocess import RolloutConfig, first_frame_judge
+    from sim_bridge.grasp_oracle import SimGraspOracle
+    from sim_bridge.robot_side import robot_grasp_params
+    from sim_bridge.seeding import STREAM_INITIAL_VIEW, derived_rng
+    from sim_bridge.world import SceneConfig, SimWorld
+
+    proc = node_processes.start('sim_bridge', ros_args=['-p', 'scene:=counter', '-p', 'seed:=0', '-p',
+                                                        'sensing:=realistic', '-p', 'arm_mode:=fetch',
+                                                        '-p', 'idle_rate_hz:=2.0'])
+    cfg = RolloutConfig('counter', 1, 'avplug', 0, oracle='planarity', detector='hsv', sensing='realistic',
+                        arm='fetch')
+    world = SimWorld(SceneConfig('counter', 1, 0, sensing='realistic', arm_mode='fetch'))
+    try:  # what inprocess.run_rollouts samples for this scene
+        oracle = SimGraspOracle(world, 'planarity', planarity=robot_grasp_params('counter', 'realistic'))
+        bench_view = world.sample_initial_view(first_frame_judge(oracle, cfg), derived_rng(0, STREAM_INITIAL_VIEW))
+    finally:
+        world.close()
+
+    got = {names.CAMERA_POSE_TOPIC: [], names.DEPTH_IMAGE_TOPIC: [], names.JOINT_STATES_TOPIC: []}
+    for topic, typ in ((names.CAMERA_POSE_TOPIC, PoseStamped), (names.DEPTH_IMAGE_TOPIC, Image),
+                       (names.JOINT_STATES_TOPIC, JointState)):
+        ros_node.node.create_subscription(typ, topic, got[topic].append, SENSOR_DATA_QOS)
+    assert ros_node.spin_until(lambda: all(got.values()), 120.0), {t: len(v) for t, v in got.items()}
+    assert proc.alive()
+    p = got[names.CAMERA_POSE_TOPIC][0].pose.position
+    assert np.allclose([p.x, p.y, p.z], bench_view.p, atol=1e-6)
+    d = image_to_array(got[names.DEPTH_IMAGE_TOPIC][0])
+    returns = d[np.isfinite(d)]
+    assert 0.0 < np.isnan(d).mean() < 1.0 and returns.min() >= 0.35 - 1e-6  # holes; nothing nearer than 0.35 m
+    assert len(got[names.JOINT_STATES_TOPIC][0].position) > 5  # Fetch's joints, not the floating tool's 5

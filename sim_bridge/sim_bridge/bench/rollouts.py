@@ -247,16 +247,22 @@ def build_probes(args: argparse.Namespace) -> list[dict]:
     tiers = TIERS if args.tier == 'all' else (int(args.tier),)
     return [{'probe': 'lattice', 'scene': scene, 'tier': tier, 'target': target,
              'seed': rollout_seed(args.seed, scene, tier, i), 'index': i, 'oracle': args.oracle,
-             'sensing': args.sensing, 'stride': int(getattr(args, 'probe_stride', PROBE_STRIDE))}
+             'sensing': args.sensing, 'detector': args.detector,
+             'grasp_params': parse_grasp_params(getattr(args, 'grasp_param', [])),
+             'stride': int(getattr(args, 'probe_stride', PROBE_STRIDE))}
             for target in targets_of(args) for scene in scenes for tier in tiers
             for i in range(min(args.probe_scenes, args.rollouts))]
 
 
 def probe_lattice(probe: dict) -> dict:
     """Render every ``stride``-th (default ``PROBE_STRIDE``) GridSearch lattice view of the probe's scene and ask the
-    oracle; the result has ``graspable_fraction`` (or ``failure``)."""
+    oracle as an episode's first grasp plan from that view would (``inprocess.first_frame_judge``: the rollouts'
+    detector and planner settings, the map of that one frame); the result has ``graspable_fraction`` (or
+    ``failure``)."""
     from avplug_nodes.core.grid_search import GridSearchPlanner
     from sim_bridge.grasp_oracle import SimGraspOracle
+    from sim_bridge.inprocess import RolloutConfig, first_frame_judge
+    from sim_bridge.robot_side import robot_grasp_params
     from sim_bridge.world import SceneConfig, SimWorld
 
     t0 = time.perf_counter()
@@ -267,9 +273,14 @@ def probe_lattice(probe: dict) -> dict:
         if not world.scene.settled:
             out['failure'] = 'scene did not settle'
             return out
-        oracle = SimGraspOracle(world, probe['oracle'])
+        sensing = probe.get('sensing', 'ideal')
+        oracle = SimGraspOracle(world, probe['oracle'], planarity=robot_grasp_params(
+            world.scene.scene_kind, sensing, probe.get('grasp_params')))
+        cfg = RolloutConfig(probe['scene'], probe['tier'], 'gridsearch', probe['seed'], oracle=probe['oracle'],
+                            sensing=sensing, detector=probe.get('detector', 'ground_truth'))
+        judge = first_frame_judge(oracle, cfg)
         views = GridSearchPlanner(world.sphere).grid_views()[::int(probe.get('stride', PROBE_STRIDE))]
-        graspable = [oracle.is_graspable(world.render(v)) for v in views]
+        graspable = [judge(world.render(v)) for v in views]
         out.update(views=len(views), graspable=int(sum(graspable)),
                    graspable_fraction=float(np.mean(graspable)) if views else None)
     finally:

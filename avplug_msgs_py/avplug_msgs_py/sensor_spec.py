@@ -1,0 +1,15 @@
+"""Published numbers of the wrist camera's depth sensor, and the grasp planner's settings for it (imports nothing).
+
+FACTS.md: Fetch's head camera is a Primesense Carmine 1.09, "best calibrated 0.35-1.4 m" (the short-range Carmine's
+specified operating range). The simulator's sensor model (``sim_bridge.sensing.SensingParams``) takes its depth range
+from here. ``NOISY_SENSOR_GRASP_PARAMS`` are the robot-side grasp planner's settings for such a sensor
+(``SuctionGraspParams`` fields), as one configures them for a real camera; the launchers (``ros_ws/run_graph.sh
+--sensing realistic``, ``avplug.launch.py sensing:=realistic``) and the benchmark (``--sensing realistic``,
+``sim_bridge.robot_side.robot_grasp_params``) give them to the planner with the realistic sensor model:
+
+* ``sensor_near_m``: the near limit; a surface nearer returns nothing, so large holes may hide an obstacle.
+"""
+CARMINE_NEAR_M = 0.35  # m: nearer surfaces return nothing
+CARMINE_FAR_M = 1.4  # m: the far end of the calibrated range
+
+NOISY_SENSOR_GRASP_PARAMS = {'sensor_near_m': CARMINE_NEAR_M}
