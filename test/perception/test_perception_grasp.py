@@ -280,3 +280,48 @@ def test_perception_grasp_blocked_sweep_equals_every_point_tested():
         agree += got == want
         touched += want
     assert agree == 300 and 30 < touched < 270  # both answers occur
+
+
+def _noisy(frame: RGBDFrame, sigma_m: float, seed: int = 1) -> RGBDFrame:
+    """The frame with white axial depth noise (a structured-light sensor's per-pixel noise, ~1.2-1.5 mm at
+    0.4-0.7 m: Nguyen et al. 2012; sim_bridge.sensing models it)."""
+    rng = np.random.default_rng(seed)
+    depth = (frame.depth_m + rng.normal(0.0, sigma_m, frame.depth_m.shape)).astype(np.float32)
+    return RGBDFrame(frame.rgb, depth, frame.intrinsics, frame.T_world_camera, frame.stamp_ns,
+                     frame.target_mask_gt)
+
+
+def test_perception_grasp_depth_smoothing_reads_a_noisy_face_as_flat(box_frame):
+    """1.3 mm of white depth noise is more than the 1 mm ring residual of q = 0.75: unsmoothed, the planner reads
+    the noise as curvature (noisy normals fail psi, rings fail planarity). ``depth_smoothing_px`` averages the target's
+    depth over a box of valid target pixels first: the top face is flat again, and the approach is straight into it."""
+    noisy = _noisy(box_frame, 0.0013)
+    raw, raw_cands = _plan(noisy)
+    smoothed, cands = _plan(noisy, SuctionGraspParams(depth_smoothing_px=2))
+    assert smoothed.status == 'ok' and smoothed.best.quality >= 0.9
+    g = smoothed.best
+    assert abs(g.contact_world[2] - 0.05) < 1.5e-3 and _angle_deg(g.approach_world, [0.0, 0.0, -1.0]) < 3.0
+    passed = lambda c: int(np.isin(c.code, [CANDIDATE_CODES.index(k) for k in ('chosen', 'outranked')]).sum())
+    assert passed(cands) > 5 * max(passed(raw_cands), 1)
+    assert raw.status != 'ok' or raw.best.quality < smoothed.best.quality
+    # exact depth: smoothing over the face changes nothing that matters (a flat face stays flat)
+    exact, _ = _plan(box_frame, SuctionGraspParams(depth_smoothing_px=2))
+    assert exact.status == 'ok' and exact.best.quality >= 0.95
+
+
+def test_perception_grasp_depth_smoothing_never_mixes_in_background_or_holes(box_frame):
+    """The box mean runs over valid target pixels only: the face's depth at its border is not pulled toward the
+    table behind it, and a hole stays a hole."""
+    from avplug_nodes.core.suction_grasp import _smoothed_depth
+
+    depth = box_frame.depth_m.copy()
+    mask = box_frame.target_mask_gt.copy()
+    depth[240, 320] = np.nan  # a dropout inside the face
+    valid = mask & np.isfinite(depth)
+    out = _smoothed_depth(depth, valid, 3)
+    assert np.isnan(out[240, 320])
+    np.testing.assert_array_equal(out[~valid & np.isfinite(depth)], depth[~valid & np.isfinite(depth)])
+    # every smoothed target depth lies within the range of the target's own depths (no table depth mixed in)
+    assert out[valid].max() <= depth[valid].max() + 1e-6 and out[valid].min() >= depth[valid].min() - 1e-6
+    with pytest.raises(ValueError, match='depth_smoothing_px'):
+        SuctionGraspParams(depth_smoothing_px=-1)

@@ -261,6 +261,9 @@ class SuctionGraspParams:
     planarity_scale_m: float = param(0.004, 'q = 1 - rms / scale (m)', low=0.0, low_open=True)
     normal_radius_m: float = param(0.004, 'half-baseline of the central differences of the normals (m)', low=0.0,
                                    low_open=True)
+    depth_smoothing_px: int = param(0, "half-width of the box mean the target's depth is smoothed with before the "
+                                       'normals and the ring fit (px; over valid target pixels only); 0 = off (exact '
+                                       'depth); for a noisy depth sensor', low=0, high=10)
     # collision
     check_collisions: bool = param(True, 'sweep the gripper along the approach and the lift against the cloud')
     extraction_m: float = param(0.3, 'upward extraction after the grasp (m, seed Fig. 3.2 E)', low=0.0)
@@ -808,6 +811,23 @@ class MapSweeps:
 
 
 # ------------------------------------------------------------------------------------------------ planner
+def _smoothed_depth(depth: np.ndarray, valid: np.ndarray, half_width_px: int) -> np.ndarray:
+    """float32 depth averaged over the valid pixels of each (2 h + 1)^2 box (normalized convolution: no mixing
+    with background or holes); invalid pixels keep their value. Why: a structured-light sensor's per-pixel axial
+    noise (about 1.2-1.5 mm at 0.4-0.7 m) is as large as the 1 mm ring residual of q = 0.75, so unsmoothed, the
+    planner reads sensor noise as curvature; a box of (2 h + 1)^2 pixels cuts white noise by 2 h + 1."""
+    import cv2
+
+    k = 2 * int(half_width_px) + 1
+    w = valid.astype(np.float32)
+    num = cv2.boxFilter(np.where(valid, depth, 0.0).astype(np.float32), -1, (k, k), normalize=False,
+                        borderType=cv2.BORDER_CONSTANT)
+    den = cv2.boxFilter(w, -1, (k, k), normalize=False, borderType=cv2.BORDER_CONSTANT)
+    with np.errstate(invalid='ignore', divide='ignore'):
+        out = np.where(valid & (den > 0), num / den, depth)
+    return out.astype(np.float32)
+
+
 def _angle_deg(cos_values: np.ndarray) -> np.ndarray:
     return np.degrees(np.arccos(np.clip(cos_values, -1.0, 1.0)))
 
@@ -871,6 +891,8 @@ class SuctionGraspPlanner:
         # everything below works on the mask's bounding box (ring and normal neighbours never leave the mask)
         V = valid_full[v0:v1, u0:u1]
         D = depth[v0:v1, u0:u1]
+        if p.depth_smoothing_px > 0:
+            D = _smoothed_depth(D, V, p.depth_smoothing_px)
         h, w = V.shape
         fx, fy, cx, cy = intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy
         xs = ((np.arange(u0, u1, dtype=np.float32) - np.float32(cx)) / np.float32(fx))
