@@ -65,8 +65,8 @@ more than ``requalify_tolerance_deg``) reaches the threshold. ``OracleMatch`` li
 (collision-freeness is not this module's job).
 
 Cache (``OracleCache``): in memory and on disk, one ``.npz`` per key = hash(mesh vertices and faces, mass, centre of
-mass, the precomputation fields of ``OracleParams``, seed, format version), in ``$AVPLUG_CACHE_DIR`` (default
-``~/.cache/avplug/oracle``). Files are written atomically (temporary file + ``os.replace``); a file that does not load,
+mass, the precomputation fields of ``OracleParams``, seed, format version), in ``$AVPLUG_CACHE_DIR/oracle`` (default
+``~/.cache/avplug/oracle``; ``mesh_cache.cache_folder``). Files are written atomically (temporary file + ``os.replace``); a file that does not load,
 or whose key, shapes, dtypes or values do not check out, is recomputed and rewritten, never trusted.
 
 Deviations from the paper, all ours (see ``OracleParams``): kappa (the paper's 0.005 cannot be read in SI units);
@@ -78,13 +78,11 @@ tested on the nominal grasp (as [DN3] §V labels grasps: a seal, and robust wren
 """
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import hashlib
 import logging
 import math
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional, Union
@@ -95,15 +93,13 @@ import trimesh
 
 from avplug_msgs_py.camera_model import CameraIntrinsics
 from avplug_nodes import shutdown
-from avplug_nodes.core.mesh_cache import mesh_digest
+from avplug_nodes.core.mesh_cache import cache_folder, mesh_digest, write_npz_atomic
 from avplug_nodes.core.types import SuctionGrasp
 
 LOG = logging.getLogger(__name__)
 
 REST_GRAVITY_OBJ = np.array([0.0, 0.0, -1.0])  # gravity in the object frame of the canonical rest pose (z up)
 WORLD_GRAVITY = np.array([0.0, 0.0, -1.0])  # world frame: z up
-CACHE_ENV_VAR = 'AVPLUG_CACHE_DIR'
-DEFAULT_CACHE_DIR = Path('~/.cache/avplug/oracle')
 CACHE_FORMAT_VERSION = 2
 REST_GRAVITY_OBJ.setflags(write=False)
 WORLD_GRAVITY.setflags(write=False)
@@ -686,29 +682,18 @@ def _load_checked(path: Path, key: str, params: OracleParams, mass_kg: float, co
 
 
 def _write_atomic(path: Path, grasps: OracleGrasps) -> None:
-    """Write ``grasps`` to ``path`` as .npz through a temporary file in the same folder and ``os.replace``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
+    """Write ``grasps`` to ``path`` as .npz (``mesh_cache.write_npz_atomic``)."""
     arrays = {name: getattr(grasps, name) for name in OracleGrasps.ARRAY_FIELDS}
     arrays.update(mass_kg=np.float64(grasps.mass_kg), params_digest=np.array(grasps.params_digest),
                   key=np.array(grasps.key), format=np.int64(CACHE_FORMAT_VERSION))
     with shutdown.deferred():  # a stop meanwhile waits for the file (a stop outside deferred() ends the process)
-        fd, tmp = tempfile.mkstemp(prefix=path.name + '.', suffix='.tmp', dir=str(path.parent))
-        try:
-            with os.fdopen(fd, 'wb') as fh:
-                np.savez_compressed(fh, **arrays)
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            with contextlib.suppress(OSError):
-                os.unlink(tmp)
-            raise
+        write_npz_atomic(path, arrays)
 
 
 class OracleCache:
     """Precomputed grasps per (mesh, mass, centre of mass, precomputation params, seed): in memory, then on disk.
 
-    cache_dir: the folder for the .npz files; None -> ``$AVPLUG_CACHE_DIR`` if set, else ``~/.cache/avplug/oracle``
+    cache_dir: the folder for the .npz files; None -> ``$AVPLUG_CACHE_DIR/oracle`` if set, else ``~/.cache/avplug/oracle``
     (read at every call). use_disk=False keeps the cache in memory only. ``stats`` counts 'memory' and 'disk' hits,
     'computed' precomputations and 'rejected' disk files (unreadable or failing the checks, then recomputed and
     rewritten)."""
@@ -723,8 +708,7 @@ class OracleCache:
     def directory(self) -> Path:
         if self._cache_dir is not None:
             return self._cache_dir.expanduser()
-        env = os.environ.get(CACHE_ENV_VAR)
-        return Path(env).expanduser() if env else DEFAULT_CACHE_DIR.expanduser()
+        return cache_folder('oracle')
 
     def path(self, key: str) -> Path:
         return self.directory / f'{key}.npz'

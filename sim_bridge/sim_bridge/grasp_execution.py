@@ -172,9 +172,19 @@ def _surface_points(mesh: trimesh.Trimesh, spacing_m: float) -> np.ndarray:
         a_, b_, c_ = A[sel], B[sel], C[sel]
         out.append((a_[:, None, :] + bi[None, :, None] * (b_ - a_)[:, None, :]
                     + bj[None, :, None] * (c_ - a_)[:, None, :]).reshape(-1, 3))
-    pts = np.unique(np.round(np.concatenate(out), 7), axis=0)
+    pts = _unique_rows(np.round(np.concatenate(out), 7))
     pts.setflags(write=False)  # shared through the cache
     return pts
+
+
+def _unique_rows(points: np.ndarray) -> np.ndarray:
+    """``np.unique(points, axis=0)`` (rows sorted by x, then y, then z; duplicates dropped), the same array, by a
+    lexsort of the columns: ~9x faster on the 0.7 M grid points of a standing object, where np.unique's sort of
+    structured rows took 2 s of every process's first grasp execution."""
+    rows = points[np.lexsort((points[:, 2], points[:, 1], points[:, 0]))]
+    first = np.ones(len(rows), dtype=bool)
+    first[1:] = np.any(rows[1:] != rows[:-1], axis=1)
+    return rows[first]
 
 
 def _first_touch_m(q_tool: np.ndarray, gripper: GripperModel, standoff_m: float) -> float:

@@ -74,3 +74,40 @@ def test_planner_footprint_kernel_rasterizes_the_polygon_around_the_anchor():
     out = cv2.dilate(known, kb, anchor=anchor)
     # the bar placed at x covers x .. x+3 cells: it overlaps cell 5 from positions 2..5
     assert out[5].nonzero()[0].tolist() == [2, 3, 4, 5]
+
+
+def test_planner_stable_poses_are_cached_on_disk_and_a_bad_file_is_recomputed(tmp_path, monkeypatch):
+    """The drop model's raw poses: computed once and written to ``$AVPLUG_CACHE_DIR/stable_poses``; a new process
+    (memory cleared) loads them without computing, equal to the bit; a corrupt or foreign file is recomputed and
+    rewritten."""
+    from avplug_nodes.core import stable_poses as sp
+
+    monkeypatch.setenv('AVPLUG_CACHE_DIR', str(tmp_path))
+    sp._RAW_CACHE.clear()
+    mesh = trimesh.creation.cylinder(radius=0.02, height=0.09, sections=17)  # a mesh no other test caches
+    computed = sp.raw_drop_poses(mesh)
+    files = list((tmp_path / 'stable_poses').glob('*.npz'))
+    assert len(files) == 1 and not list((tmp_path / 'stable_poses').glob('*.tmp'))
+    assert not computed[0].flags.writeable
+
+    def no_compute(_mesh):
+        raise AssertionError('computed although the cache file is valid')
+
+    sp._RAW_CACHE.clear()
+    monkeypatch.setattr(sp, '_compute_drop_model_poses', no_compute)
+    loaded = sp.raw_drop_poses(mesh)
+    assert all(np.array_equal(a, b) for a, b in zip(loaded, computed))
+    np.testing.assert_array_equal(sp.stable_poses(mesh).transforms, drop_model_poses(mesh).transforms)
+    monkeypatch.undo()
+    monkeypatch.setenv('AVPLUG_CACHE_DIR', str(tmp_path))
+    for bad in (b'not a zip file', None):
+        if bad is None:  # a valid file of another mesh under this key
+            other = dict(np.load(files[0]))
+            other['key'] = np.array('another key')
+            np.savez(files[0], **other)
+        else:
+            files[0].write_bytes(bad)
+        sp._RAW_CACHE.clear()
+        again = sp.raw_drop_poses(mesh)
+        assert all(np.array_equal(a, b) for a, b in zip(again, computed))
+        assert str(np.load(files[0])['key']) == sp._cache_key(mesh)  # rewritten

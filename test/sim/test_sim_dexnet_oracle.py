@@ -12,6 +12,7 @@ import pytest
 import trimesh
 
 from avplug_msgs_py.camera_model import CameraIntrinsics
+from avplug_nodes.core.mesh_cache import CACHE_ENV_VAR, DEFAULT_CACHE_ROOT
 from avplug_nodes.core.sphere import look_at_pose
 from avplug_nodes.core.suction_grasp import DEFAULT_GRIPPER
 from sim_bridge import dexnet_oracle as dx
@@ -306,14 +307,14 @@ def _assert_same(a: dx.OracleGrasps, b: dx.OracleGrasps):
 
 
 def test_disk_cache_round_trip(tmp_path, monkeypatch):
-    monkeypatch.setenv(dx.CACHE_ENV_VAR, str(tmp_path))
+    monkeypatch.setenv(CACHE_ENV_VAR, str(tmp_path))
     mesh = objlib.make_a19_bulb()
     cache = dx.OracleCache()
     first = cache.get(mesh, 0.03, mesh.center_mass, CACHE_PARAMS, seed=1)
     assert cache.stats == {'memory': 0, 'disk': 0, 'computed': 1, 'rejected': 0}
     path = cache.path(first.key)
-    assert path.parent == tmp_path and path.is_file()
-    assert not list(tmp_path.glob('*.tmp'))  # the atomic write left no temporary file
+    assert path.parent == tmp_path / 'oracle' and path.is_file()
+    assert not list(path.parent.glob('*.tmp'))  # the atomic write left no temporary file
     assert cache.get(mesh, 0.03, mesh.center_mass, CACHE_PARAMS, seed=1) is first
     assert cache.stats['memory'] == 1
     assert dx.oracle_grasps(mesh, 0.03, mesh.center_mass, CACHE_PARAMS, seed=1, cache=cache) is first
@@ -369,7 +370,7 @@ def test_cache_key_covers_what_the_precomputation_depends_on():
 
 
 def test_default_cache_directory_from_the_environment(tmp_path, monkeypatch):
-    monkeypatch.setenv(dx.CACHE_ENV_VAR, str(tmp_path / 'oracle'))
+    monkeypatch.setenv(CACHE_ENV_VAR, str(tmp_path))
     assert dx.OracleCache().directory == tmp_path / 'oracle'
-    monkeypatch.delenv(dx.CACHE_ENV_VAR)
-    assert dx.OracleCache().directory == dx.DEFAULT_CACHE_DIR.expanduser()
+    monkeypatch.delenv(CACHE_ENV_VAR)
+    assert dx.OracleCache().directory == (DEFAULT_CACHE_ROOT / 'oracle').expanduser()

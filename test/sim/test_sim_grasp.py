@@ -219,6 +219,18 @@ def test_sim_grasp_surface_points_cover_the_mesh():
     assert d.max() < 0.002
 
 
+def test_sim_grasp_surface_points_have_no_duplicates_and_equal_np_unique():
+    from sim_bridge.grasp_execution import _unique_rows
+
+    cyl = trimesh.creation.cylinder(radius=0.03, height=0.2, sections=24)  # long thin side triangles
+    pts = surface_points(cyl, 0.003)
+    assert len(np.unique(pts, axis=0)) == len(pts)  # every shared edge's grid points once
+    rng = np.random.default_rng(2)
+    rows = np.round(rng.uniform(-0.01, 0.01, (5000, 3)), 3)  # many repeats, ties in x and y
+    rows[:7] = -0.0  # -0.0 and 0.0 are one point
+    assert np.array_equal(_unique_rows(rows), np.unique(rows, axis=0))
+
+
 def test_sim_grasp_disturbance_is_measured_against_a_no_tool_control(tmp_path):
     """An unsettled neighbour (sliding on its own, far from the tool) moves > 1 cm in the control too: it is reported
     as drifting and not counted against the grasp; the control leaves the scene exactly as it was."""

@@ -1,20 +1,56 @@
 """Per-mesh caches of derived geometry (stable poses, footprints, surface samples, registration models, oracle
 grasps): one content digest of a mesh, and one small bounded cache type, so building many scenes and planners in one
-process recomputes nothing a mesh already gave.
+process recomputes nothing a mesh already gave; and the on-disk side (``cache_folder``, ``write_npz_atomic``) for
+what is worth keeping between processes (the oracle's precomputed grasps, the stable poses).
 
 A cached value is shared by every caller: treat it as read-only (arrays are returned with ``writeable=False`` where
 the cache owner can do so).
+
+On disk: ``$AVPLUG_CACHE_DIR`` (default ``~/.cache/avplug``), one folder per kind, one ``.npz`` per key, written
+through a temporary file and ``os.replace`` (a reader never sees half a file); a file that does not load or check
+out is recomputed and rewritten by its owner, never trusted.
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import os
+import tempfile
 from collections import OrderedDict
-from typing import Callable, Generic, Hashable, TypeVar
+from pathlib import Path
+from typing import Callable, Generic, Hashable, Mapping, TypeVar
 
 import numpy as np
 import trimesh
 
 V = TypeVar('V')
+
+CACHE_ENV_VAR = 'AVPLUG_CACHE_DIR'
+DEFAULT_CACHE_ROOT = Path('~/.cache/avplug')
+
+
+def cache_folder(kind: str) -> Path:
+    """The on-disk folder of one kind of cached data: ``$AVPLUG_CACHE_DIR/<kind>`` (default ``~/.cache/avplug``; read
+    at every call, so a test or a user can point it elsewhere)."""
+    env = os.environ.get(CACHE_ENV_VAR)
+    return (Path(env) if env else DEFAULT_CACHE_ROOT).expanduser() / kind
+
+
+def write_npz_atomic(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
+    """Write ``arrays`` to ``path`` as compressed .npz through a temporary file in the same folder and
+    ``os.replace``; the temporary file is removed if anything (a stop included) interrupts the write."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + '.', suffix='.tmp', dir=str(path.parent))
+    try:
+        with os.fdopen(fd, 'wb') as fh:
+            np.savez_compressed(fh, **arrays)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
 
 
 def mesh_digest(mesh: trimesh.Trimesh) -> str:
