@@ -66,8 +66,9 @@ more than ``requalify_tolerance_deg``) reaches the threshold. ``OracleMatch`` li
 
 Cache (``OracleCache``): in memory and on disk, one ``.npz`` per key = hash(mesh vertices and faces, mass, centre of
 mass, the precomputation fields of ``OracleParams``, seed, format version), in ``$AVPLUG_CACHE_DIR/oracle`` (default
-``~/.cache/avplug/oracle``; ``mesh_cache.cache_folder``). Files are written atomically (temporary file + ``os.replace``); a file that does not load,
-or whose key, shapes, dtypes or values do not check out, is recomputed and rewritten, never trusted.
+``~/.cache/avplug/oracle``; ``mesh_cache.cache_folder``). Files are written atomically (temporary file +
+``os.replace``); a file that does not load, or whose key, shapes, dtypes or values do not check out, is recomputed
+and rewritten, never trusted.
 
 Deviations from the paper, all ours (see ``OracleParams``): kappa (the paper's 0.005 cannot be read in SI units);
 h, n, J, the hole depth and the number of contacts are not published (grid-searched, [DN3] §V) and are chosen here;
@@ -693,10 +694,10 @@ def _write_atomic(path: Path, grasps: OracleGrasps) -> None:
 class OracleCache:
     """Precomputed grasps per (mesh, mass, centre of mass, precomputation params, seed): in memory, then on disk.
 
-    cache_dir: the folder for the .npz files; None -> ``$AVPLUG_CACHE_DIR/oracle`` if set, else ``~/.cache/avplug/oracle``
-    (read at every call). use_disk=False keeps the cache in memory only. ``stats`` counts 'memory' and 'disk' hits,
-    'computed' precomputations and 'rejected' disk files (unreadable or failing the checks, then recomputed and
-    rewritten)."""
+    cache_dir: the folder for the .npz files; None -> ``$AVPLUG_CACHE_DIR/oracle`` if set, else
+    ``~/.cache/avplug/oracle`` (read at every call). use_disk=False keeps the cache in memory only. ``stats`` counts
+    'memory' and 'disk' hits, 'computed' precomputations and 'rejected' disk files (unreadable or failing the checks,
+    then recomputed and rewritten)."""
 
     def __init__(self, cache_dir: Optional[Union[str, os.PathLike]] = None, use_disk: bool = True):
         self._cache_dir = None if cache_dir is None else Path(cache_dir)
