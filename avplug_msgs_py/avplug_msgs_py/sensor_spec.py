@@ -8,8 +8,16 @@ from here. ``NOISY_SENSOR_GRASP_PARAMS`` are the robot-side grasp planner's sett
 ``sim_bridge.robot_side.robot_grasp_params``) give them to the planner with the realistic sensor model:
 
 * ``sensor_near_m``: the near limit; a surface nearer returns nothing, so large holes may hide an obstacle.
+
+The structured-light geometry (``sim_bridge.sensing.SensingParams`` cites the sources): the projector sits
+``PRIMESENSE_BASELINE_M`` from the depth camera along its +x axis (``PRIMESENSE_PROJECTOR_SIDE``), so a projector
+shadow is a band left of every foreground edge; surfaces seen at more than ``GRAZING_DROPOUT_DEG`` from their normal
+return nothing.
 """
 CARMINE_NEAR_M = 0.35  # m: nearer surfaces return nothing
 CARMINE_FAR_M = 1.4  # m: the far end of the calibrated range
+PRIMESENSE_BASELINE_M = 0.075  # m: projector - IR camera base length
+PRIMESENSE_PROJECTOR_SIDE = 1  # +1: the projector at the depth camera's +x (image right)
+GRAZING_DROPOUT_DEG = 75.0  # deg: incidence beyond which a structured-light return is lost
 
 NOISY_SENSOR_GRASP_PARAMS = {'sensor_near_m': CARMINE_NEAR_M}

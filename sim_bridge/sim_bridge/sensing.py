@@ -57,7 +57,8 @@ import open3d as o3d
 from scipy.special import ndtri
 
 from avplug_msgs_py.camera_model import CameraIntrinsics
-from avplug_msgs_py.sensor_spec import CARMINE_FAR_M, CARMINE_NEAR_M
+from avplug_msgs_py.sensor_spec import (CARMINE_FAR_M, CARMINE_NEAR_M, GRAZING_DROPOUT_DEG, PRIMESENSE_BASELINE_M,
+                                        PRIMESENSE_PROJECTOR_SIDE)
 
 SENSING_MODES = ('ideal', 'realistic')
 # SceneConfig.seed -> the scene's lighting through its own stream, numpy.random.default_rng([seed, LIGHTING_STREAM]):
@@ -126,8 +127,8 @@ class SensingParams:
     mode: str = 'ideal'
     near_m: float = CARMINE_NEAR_M
     far_m: float = CARMINE_FAR_M
-    baseline_m: float = 0.075
-    projector_side: int = 1
+    baseline_m: float = PRIMESENSE_BASELINE_M
+    projector_side: int = PRIMESENSE_PROJECTOR_SIDE
     disparity_subpixel: int = 8
     axial_base_m: float = 0.0012
     axial_quad_m_per_m2: float = 0.0019
@@ -136,7 +137,7 @@ class SensingParams:
     axial_angle_onset_deg: float = 60.0
     lateral_base_px: float = 0.8
     lateral_angle_px: float = 0.035
-    max_incidence_deg: float = 75.0
+    max_incidence_deg: float = GRAZING_DROPOUT_DEG
     shadow_tnear: float = 1e-4
     light_elevation_deg: tuple[float, float] = (35.0, 90.0)
     light_diffuse: tuple[float, float] = (0.45, 0.75)

@@ -228,6 +228,59 @@ def test_grasp_no_return_blobs_whose_rays_leave_the_known_workcell_do_not_count(
     assert len(blind_points(blob | ~on_table, workcell='tabletop', T_world_camera=T)) > 0
 
 
+def test_grasp_no_return_physics_explains_a_projector_shadow_but_not_a_surface_too_close(frame):
+    """``unexplained_no_return``: left of a foreground step (projector at +x) the shadow band, as wide as the
+    step's parallax, is explained; a hole with the background on both sides (a surface too close to return) is not,
+    up to its rim; speckle next to returns is edge noise. With the projector on the other side the same band is
+    not a shadow."""
+    from avplug_nodes.core.suction_grasp import unexplained_no_return
+
+    fx, base = float(frame.intrinsics.fx), 0.075
+    depth = np.full((480, 640), 0.8, dtype=np.float32)  # a wall 0.8 m away
+    depth[100:300, 300:400] = 0.5  # a box 0.3 m in front of it
+    band_px = int(fx * base * (1.0 / 0.5 - 1.0 / 0.8))  # ~32 px
+    depth[100:300, 300 - band_px:300] = np.nan  # the box's projector shadow on the wall
+    depth[320:380, 100:160] = np.nan  # a surface too close: the wall on both sides
+    depth[50, 500] = depth[60, 520] = np.nan  # speckle
+    got = unexplained_no_return(depth, fx, base, projector_side=1, edge_px=3.0)
+    assert not got[100:300, 300 - band_px:300].any()
+    assert got[321:379, 101:159].all() and got.sum() <= 60 * 60  # the hole, its rim included, nothing else
+    assert not got[50, 500] and not got[60, 520]
+    mirrored = unexplained_no_return(depth, fx, base, projector_side=-1, edge_px=3.0)
+    assert mirrored[100:300, 300 - band_px + 4:300 - 4].all()  # a far-side gap is no shadow for a projector at -x
+    assert mirrored[321:379, 101:159].all()
+    too_wide = depth.copy()
+    too_wide[100:300, 300 - 3 * band_px:300] = np.nan  # three times the parallax: more than a shadow
+    assert unexplained_no_return(too_wide, fx, base)[100:300, 300 - 3 * band_px:300 - band_px].any()
+
+
+def test_grasp_no_return_rays_to_known_faces_beyond_range_or_at_grazing_incidence_do_not_count(frame):
+    """With the workcell known, a no-return ray whose table face lies beyond the sensor's far limit, or meets it
+    at more than the grazing angle, is explained (the sensor loses such a surface), and with the shadow rule one
+    whose face lies nearer than the near limit too; the normal of the face met is the table's up."""
+    from avplug_nodes.core.suction_grasp import no_return_points
+    from avplug_nodes.core.workcell import first_hit
+
+    t, n = first_hit('tabletop', np.array([0.0, 0.0, 0.5]), np.array([[0.0, 0.0, -1.0], [0.0, 0.0, 1.0]]))
+    assert t[0] == pytest.approx(0.5, abs=0.05) and np.allclose(n[0], (0.0, 0.0, 1.0)) and np.isinf(t[1])
+    K = frame.intrinsics
+    holes = np.full((K.height, K.width), np.nan, dtype=np.float32)  # nothing returns
+    down = look_at_pose(np.array([0.0, 0.0, 0.45]), np.array([0.01, 0.0, 0.0]))  # the table 0.45 m below, head-on
+    low = look_at_pose(np.array([-0.25, 0.0, 0.08]), np.array([0.25, 0.0, 0.0]))  # ~60-90 deg off the table's normal
+
+    def count(T, **kw):
+        return len(no_return_points(holes, K, 0.35, 0.125, 25.0, 4, 0.01, workcell='tabletop', T_world_camera=T,
+                                    **kw))
+
+    assert count(down) > 0 and count(down, far_m=1.4, grazing_deg=75.0) == count(down)
+    assert count(down, far_m=0.3) == 0  # the table is beyond a 0.3 m range
+    assert count(low) > count(low, grazing_deg=75.0) > count(low, grazing_deg=60.0) > 0
+    # 'shadow': a known face nearer than the near limit explains its own hole (it is an obstacle of its own)
+    close = look_at_pose(np.array([0.0, 0.0, 0.25]), np.array([0.01, 0.0, 0.0]))  # the table 0.25 m below
+    assert count(close) > 0 and count(close, explain='shadow') == 0
+    assert count(down, explain='shadow') > 0
+
+
 def test_grasp_a_surface_too_close_to_return_blocks_unless_the_map_knows_it_free(frame):
     """Nothing returns around the box (a surface nearer than the sensor's near limit hides it all): with the
     sensor's near limit set the planner does not send the tool through that blind space; a thin band does not

@@ -52,6 +52,7 @@ import numba
 import numpy as np
 
 from avplug_msgs_py.camera_model import CameraIntrinsics
+from avplug_msgs_py.sensor_spec import PRIMESENSE_BASELINE_M, PRIMESENSE_PROJECTOR_SIDE
 from avplug_nodes.core.params import check_fields, param
 from avplug_nodes.core.types import GraspPlanResult, RGBDFrame, SuctionGrasp
 
@@ -289,6 +290,26 @@ class SuctionGraspParams:
     no_return_blob_px: float = param(25.0, "sensor_near_m: only no-return pixels farther than this from every return "
                                            "count (projector shadows and grazing-angle dropouts are bands along a "
                                            "return's edge; a surface too close leaves a blob; px)", low=0.0)
+    no_return_explain: str = param('distance', "sensor_near_m: which no-return pixels may hide a near surface: "
+                                               "'distance' (farther than no_return_blob_px from every return) or "
+                                               "'shadow' (those that neither a projector shadow nor an edge band "
+                                               "explains: see unexplained_no_return)", choices=('distance', 'shadow'))
+    sensor_baseline_m: float = param(PRIMESENSE_BASELINE_M, "no_return_explain 'shadow': the projector-camera "
+                                                            "baseline (m; PrimeSense: ~7.5 cm)", low=0.0,
+                                     low_open=True)
+    sensor_projector_side: int = param(PRIMESENSE_PROJECTOR_SIDE, "no_return_explain 'shadow': +1 = the projector "
+                                                                  "is at the depth camera's +x (image right), so "
+                                                                  "shadows fall left of foreground edges; -1 = left",
+                                       choices=(-1, 1))
+    no_return_edge_px: float = param(3.0, "no_return_explain 'shadow': no-return pixels this close to a return are "
+                                          "edge noise and grazing-angle rims, not hidden surfaces (px)", low=0.0)
+    sensor_far_m: float = param(0.0, "sensor_near_m with a known workcell: a no-return ray whose known face lies "
+                                     "beyond this range does not count (m; Carmine 1.09: 1.4); 0 = no far limit",
+                                low=0.0)
+    sensor_grazing_deg: float = param(90.0, "sensor_near_m with a known workcell: a no-return ray that meets its "
+                                            "known face at more than this angle from the face's normal does not "
+                                            "count (the sensor loses grazing surfaces; deg); 90 = off",
+                                      low=0.0, high=90.0)
     no_return_step_m: float = param(0.01, 'sensor_near_m: depth step of the obstacle points along those rays (m)',
                                     low=0.0, low_open=True)
     no_return_needs_workcell: bool = param(True, "sensor_near_m with a known workcell: only the rays of no-return "
@@ -595,12 +616,78 @@ def _dilate(mask: np.ndarray, k: int) -> np.ndarray:
     return out
 
 
+@numba.njit(cache=True)
+def _projector_shadow_runs(depth, fb_px_m, slack, slack_px, shadow):
+    """Marks in ``shadow`` (H x W bool, all False on entry) every run of no-return pixels of a row whose right-hand
+    return is nearer than its left-hand one by a depth step whose parallax fb (1/z_right - 1/z_left) px, times
+    1 + ``slack`` plus ``slack_px``, is at least the run's length (``unexplained_no_return``). One pass per row."""
+    h, w = depth.shape
+    for v in range(h):
+        u = 0
+        while u < w:
+            z = depth[v, u]
+            if z > 0.0 and z < np.inf:  # a return (nan fails both tests)
+                u += 1
+                continue
+            start = u
+            while u < w and not (depth[v, u] > 0.0 and depth[v, u] < np.inf):
+                u += 1
+            if start == 0 or u == w:  # the run touches the image border: no return on one side to judge by
+                continue
+            z_left, z_right = depth[v, start - 1], depth[v, u]
+            if z_right < z_left and u - start <= fb_px_m * (1.0 / z_right - 1.0 / z_left) * (1.0 + slack) + slack_px:
+                for k in range(start, u):
+                    shadow[v, k] = True
+
+
+def unexplained_no_return(depth_m: np.ndarray, fx_px: float, baseline_m: float = PRIMESENSE_BASELINE_M,
+                          projector_side: int = PRIMESENSE_PROJECTOR_SIDE,
+                          edge_px: float = 3.0, shadow_slack: float = 0.25, shadow_slack_px: float = 2.0) -> np.ndarray:
+    """(H, W) bool: the pixels without a return that a structured-light sensor's physics does not explain, i.e.
+    where a surface nearer than the near limit may be.
+
+    A pixel without a return is explained
+    * as a **projector shadow** when, along its image row, the nearest return on the projector's side
+      (``projector_side`` = +1: +x, image right) is nearer than the nearest return on the other side, and the gap
+      between the two is no wider than the parallax of that depth step, ``fx b (1/z_near - 1/z_far)`` px (times
+      ``1 + shadow_slack``, plus ``shadow_slack_px``): the projector, ``baseline_m`` to that side, cannot light the
+      background just beside a foreground edge (Khoshelham and Elberink 2012, sec. 2; the band is on the far side);
+    * as **edge noise or a grazing-angle rim** when it lies within ``edge_px`` of a return, unless it also lies
+      within ``edge_px`` + 1 of an unexplained pixel (the silhouette of the hidden surface reaches the returns).
+    A surface too close to return anything leaves a hole whose two row ends are the background on both sides (and
+    its own shadow, merged into it): that depth step explains no gap, so the hole stays unexplained. depth_m:
+    metres along the optical axis, 0 / nan / inf = no return; fx_px: the depth camera's focal length (px)."""
+    import cv2
+
+    depth = np.asarray(depth_m, dtype=np.float32)
+    if projector_side < 0:  # mirror, so that the projector's side is +u below
+        depth = depth[:, ::-1]
+    depth = np.ascontiguousarray(depth)
+    with np.errstate(invalid='ignore'):
+        missing = ~(np.isfinite(depth) & (depth > 0.0))
+    shadow = np.zeros(depth.shape, dtype=np.bool_)
+    _projector_shadow_runs(depth, float(fx_px) * float(baseline_m), float(shadow_slack), float(shadow_slack_px),
+                           shadow)
+    edge = cv2.distanceTransform(missing.astype(np.uint8), cv2.DIST_L2, 5) <= edge_px
+    core = missing & ~shadow & ~edge
+    # the rim of such a hole is the near surface's silhouette: it counts up to the returns (a tool grazing it
+    # touched a standing object's top in realistic rollouts)
+    rim = cv2.distanceTransform((~core).astype(np.uint8), cv2.DIST_L2, 5) <= edge_px + 1.0
+    unexplained = core | (missing & ~shadow & rim)
+    return unexplained[:, ::-1] if projector_side < 0 else unexplained
+
+
 def no_return_points(depth_m: np.ndarray, intrinsics: CameraIntrinsics, near_m: float, start_m: float,
                      blob_px: float, stride_px: int, step_m: float, workcell: str = 'none',
-                     T_world_camera: Optional[np.ndarray] = None) -> np.ndarray:
+                     T_world_camera: Optional[np.ndarray] = None, explain: str = 'distance',
+                     baseline_m: float = PRIMESENSE_BASELINE_M, projector_side: int = PRIMESENSE_PROJECTOR_SIDE,
+                     edge_px: float = 3.0,
+                     far_m: float = np.inf, grazing_deg: float = 90.0) -> np.ndarray:
     """(N, 3) camera-frame obstacle points (metres, optical frame) where the depth sensor may be blind: along the
-    ray of every ``stride_px``-th pixel without a return that lies farther than ``blob_px`` from every pixel with
-    one, at depths ``start_m``, ``start_m + step_m``, ... up to ``near_m``.
+    ray of every ``stride_px``-th pixel without a return that may hide a near surface, at depths ``start_m``,
+    ``start_m + step_m``, ... up to ``near_m``. Which pixels: ``explain`` = 'distance', those farther than
+    ``blob_px`` from every pixel with a return; 'shadow', those ``unexplained_no_return`` (``baseline_m``,
+    ``projector_side``, ``edge_px``) leaves: neither a projector shadow nor edge noise.
 
     A structured-light sensor returns nothing for a surface nearer than its near limit (the Carmine 1.09: 0.35 m),
     so a standing object whose top comes that close to the wrist camera is a hole in the image, and neither the
@@ -613,7 +700,9 @@ def no_return_points(depth_m: np.ndarray, intrinsics: CameraIntrinsics, near_m: 
     beyond the sensor's range), so the hole is explained without a surface in front of the camera. Such holes were
     most of the image from a low view of the tabletop (78-100 % of the blob rays of one realistic rollout), and,
     taken for obstacles, they refused the few candidates that passed the planarity tests near the image centre. A
-    ray that would meet a known face should have returned, so something nearer may hide it: it still counts."""
+    ray that would meet a known face should have returned, so something nearer may hide it: it still counts, unless
+    the face lies beyond ``far_m`` or the ray meets it more than ``grazing_deg`` off its normal (the sensor loses
+    such a surface anyway)."""
     import cv2
 
     depth = np.asarray(depth_m, dtype=np.float32)
@@ -621,21 +710,31 @@ def no_return_points(depth_m: np.ndarray, intrinsics: CameraIntrinsics, near_m: 
         missing = ~(np.isfinite(depth) & (depth > 0.0))
     if not missing.any() or near_m <= start_m:
         return np.zeros((0, 3))
-    # distance (px) of each pixel without a return to the nearest one with a return (0 on returns)
-    dist = cv2.distanceTransform(missing.astype(np.uint8), cv2.DIST_L2, 5)
-    blind = dist[::stride_px, ::stride_px] > blob_px
+    if explain == 'shadow':
+        blind = unexplained_no_return(depth, float(intrinsics.fx), baseline_m, projector_side,
+                                      edge_px)[::stride_px, ::stride_px]
+    else:  # the distance (px) of each pixel without a return to the nearest one with a return (0 on returns)
+        blind = cv2.distanceTransform(missing.astype(np.uint8), cv2.DIST_L2, 5)[::stride_px, ::stride_px] > blob_px
     vs, us = np.nonzero(blind)
     if vs.size == 0:
         return np.zeros((0, 3))
     x = (us * stride_px - intrinsics.cx) / intrinsics.fx
     y = (vs * stride_px - intrinsics.cy) / intrinsics.fy
     if workcell != 'none' and T_world_camera is not None:
-        from avplug_nodes.core.workcell import first_hit_distance_m
+        from avplug_nodes.core.workcell import first_hit
 
         T = np.asarray(T_world_camera, dtype=np.float64)
         rays = np.stack([x, y, np.ones_like(x)], axis=1)
         rays /= np.linalg.norm(rays, axis=1, keepdims=True)
-        expected = np.isfinite(first_hit_distance_m(workcell, T[:3, 3], rays @ T[:3, :3].T))
+        rays_world = rays @ T[:3, :3].T
+        hit_m, normal = first_hit(workcell, T[:3, 3], rays_world)
+        # a known face should have returned, unless it lies outside the sensor's range (nearer than near_m: the
+        # known face itself is what the ray met, and it is an obstacle of its own) or at a grazing angle to the ray
+        # (where the sensor loses it anyway)
+        with np.errstate(invalid='ignore'):
+            incidence_cos = np.abs(np.einsum('ij,ij->i', rays_world, normal))
+            expected = ((hit_m <= far_m) & (incidence_cos >= np.cos(np.radians(grazing_deg)) - 1e-12)
+                        & ((hit_m >= near_m) | (explain != 'shadow')))
         x, y = x[expected], y[expected]
     z = np.arange(start_m, near_m + 0.5 * step_m, step_m)
     return np.stack([np.multiply.outer(x, z), np.multiply.outer(y, z),
@@ -997,7 +1096,9 @@ class SuctionGraspPlanner:
                                                p.no_return_blob_px, int(p.collision_stride_px),
                                                p.no_return_step_m,
                                                p.workcell if p.no_return_needs_workcell else 'none',
-                                               T) @ R_wc.T + t_wc
+                                               T, p.no_return_explain, p.sensor_baseline_m, p.sensor_projector_side,
+                                               p.no_return_edge_px, p.sensor_far_m if p.sensor_far_m > 0.0 else np.inf,
+                                               p.sensor_grazing_deg) @ R_wc.T + t_wc
             if use_map and len(no_return_world):  # space a ray (of this view or an earlier one) crossed is known free
                 from avplug_nodes.core.occupancy_map import FREE
 

@@ -74,18 +74,34 @@ def first_hit_distance_m(name: str, origins_m: np.ndarray, directions: np.ndarra
     """(N,) distance (m, along each unit direction) from each origin to the first face of the workcell's boxes that
     the ray meets ahead of it; inf where it meets none (slab test, world frame). origins_m: (3,) or (N, 3);
     directions: (N, 3) unit vectors."""
+    return first_hit(name, origins_m, directions)[0]
+
+
+def first_hit(name: str, origins_m: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """((N,) distance, (N, 3) unit outward normal of the face met) of ``first_hit_distance_m``; the normal is
+    ``-direction`` where the origin is inside a box and nan where the ray meets nothing (world frame)."""
     d = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
     o = np.broadcast_to(np.asarray(origins_m, dtype=np.float64), d.shape)
     best = np.full(d.shape[0], np.inf)
+    normal = np.full(d.shape, np.nan)
+    rows = np.arange(d.shape[0])
     with np.errstate(divide='ignore', invalid='ignore'):
         inv = 1.0 / d  # +-inf along an axis the ray is parallel to: that slab never bounds it
         for box in workcell_boxes(name):
             c, h = np.asarray(box.centre_m), 0.5 * np.asarray(box.size_m)
             t1, t2 = (c - h - o) * inv, (c + h - o) * inv
             # a ray parallel to a slab and inside it gives nan (0 * inf): no bound from that axis
-            t_in = np.where(np.isnan(t1), -np.inf, np.minimum(t1, t2)).max(axis=1)
+            entry = np.where(np.isnan(t1), -np.inf, np.minimum(t1, t2))
+            t_in = entry.max(axis=1)
             t_out = np.where(np.isnan(t1), np.inf, np.maximum(t1, t2)).min(axis=1)
             t = np.where(t_in > 0.0, t_in, 0.0)  # an origin inside the box: it is hit at once
             hit = (t_out >= t_in) & (t_out > 0.0)
-            best = np.where(hit & (t < best), t, best)
-    return best
+            nearer = hit & (t < best)
+            best = np.where(nearer, t, best)
+            # the face entered is on the slab that bounds the entry last; it faces against the ray
+            axis = entry.argmax(axis=1)
+            n = np.zeros_like(d)
+            n[rows, axis] = -np.sign(d[rows, axis])
+            n = np.where((t_in > 0.0)[:, None], n, -d)
+            normal = np.where(nearer[:, None], n, normal)
+    return best, normal
