@@ -21,6 +21,7 @@ few meshes.
 from __future__ import annotations
 
 import hashlib
+import importlib.util
 import logging
 from dataclasses import dataclass
 
@@ -83,11 +84,8 @@ def _static_drop_poses(hull: trimesh.Trimesh, com: np.ndarray) -> tuple[np.ndarr
 
 
 def _networkx_available() -> bool:
-    try:
-        import networkx  # noqa: F401 — trimesh's topple graph needs it
-    except ImportError:
-        return False
-    return True
+    """Whether trimesh's topple graph can run (it imports networkx), i.e. which of the two models gives the poses."""
+    return importlib.util.find_spec('networkx') is not None
 
 
 def _compute_drop_model_poses(mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
