@@ -702,7 +702,8 @@ def no_return_points(depth_m: np.ndarray, intrinsics: CameraIntrinsics, near_m: 
     taken for obstacles, they refused the few candidates that passed the planarity tests near the image centre. A
     ray that would meet a known face should have returned, so something nearer may hide it: it still counts, unless
     the face lies beyond ``far_m`` or the ray meets it more than ``grazing_deg`` off its normal (the sensor loses
-    such a surface anyway)."""
+    such a surface anyway), or, with ``explain`` = 'shadow', the face lies nearer than ``near_m`` (the known face is
+    what the ray met, an obstacle of its own)."""
     import cv2
 
     depth = np.asarray(depth_m, dtype=np.float32)
