@@ -48,10 +48,16 @@ class LauncherRun:
 def run_launcher(out_dir: Path, scene: str, tier: int, seed: int, policy: str, *extra: str,
                  timeout_s: int = EPISODE_TIMEOUT_S) -> LauncherRun:
     """Run ros_ws/run_graph.sh to completion (in the test session's ROS domain) and collect its output."""
-    argv = ['bash', str(LAUNCHER), '--scene', scene, '--tier', str(tier), '--seed', str(seed), '--policy', policy,
-            '--out', str(out_dir), '--timeout', str(timeout_s), *extra]
+    argv = launcher_argv(out_dir, scene, tier, seed, policy, *extra, timeout_s=timeout_s)
     proc = subprocess.run(argv, capture_output=True, text=True, timeout=timeout_s + 60, env=dict(os.environ))
     return LauncherRun(proc.returncode, proc.stdout, proc.stderr, Path(out_dir))
+
+
+def launcher_argv(out_dir: Path, scene: str, tier: int, seed: int, policy: str, *extra: str,
+                  timeout_s: int = EPISODE_TIMEOUT_S) -> list[str]:
+    """The ros_ws/run_graph.sh command line of one episode."""
+    return ['bash', str(LAUNCHER), '--scene', scene, '--tier', str(tier), '--seed', str(seed), '--policy', policy,
+            '--out', str(out_dir), '--timeout', str(timeout_s), *extra]
 
 
 def started_children(stderr_text: str) -> dict[str, int]:

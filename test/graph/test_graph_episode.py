@@ -14,8 +14,8 @@ import pytest
 from avplug_nodes.core.types import views_from_pairs
 from avplug_msgs_py import names
 from ros_helpers import default_signals
-from graph_helpers import (CONTRACT_KEYS, LAUNCHER, NODES, EPISODE_TIMEOUT_S, node_ros_args, pid_alive, run_launcher,
-                           started_children, wait_until)
+from graph_helpers import (CONTRACT_KEYS, LAUNCHER, NODES, EPISODE_TIMEOUT_S, LauncherRun, launcher_argv, node_ros_args,
+                           pid_alive, run_launcher, started_children, wait_until)
 
 pytestmark = pytest.mark.integration
 
@@ -79,15 +79,34 @@ def test_graph_tabletop_episode_succeeds_and_matches_its_bag(tabletop_run):
 
 
 def test_graph_counter_episode_succeeds_while_a_cpu_hog_keeps_both_cores_busy(tmp_path):
-    """Load (issue 15): two processes spin on both cores for the whole episode; it still succeeds."""
+    """Load (issue 15): from the moment the executive has the whole graph until the episode's end, one process per
+    core spins; every observation, plan, move, grasp and extraction of the episode runs beside them, and it still
+    succeeds. (Start-up under load is the stress test's: its trials start four executables at a time.)"""
+    out = tmp_path / 'demo'
+    out_path, err_path = tmp_path / 'launcher.out', tmp_path / 'launcher.err'
+    executive_log = out / 'logs' / 'arm_executive.log'
     hog = 'import time\nwhile True:\n    time.perf_counter()\n'
-    hogs = [subprocess.Popen([sys.executable, '-c', hog], start_new_session=True) for _ in range(os.cpu_count() or 2)]
+    hogs = []
+    with open(out_path, 'w') as stdout, open(err_path, 'w') as stderr:
+        proc = subprocess.Popen(launcher_argv(out, 'counter', 1, COUNTER_SEED, 'avplug', '--no-bag'), stdout=stdout,
+                                stderr=stderr, env=dict(os.environ))
     try:
-        run = run_launcher(tmp_path / 'demo', 'counter', 1, COUNTER_SEED, 'avplug', '--no-bag')
+        graph_up = wait_until(lambda: proc.poll() is not None or (
+            executive_log.exists() and 'graph up' in executive_log.read_text(errors='replace')), EPISODE_TIMEOUT_S)
+        assert graph_up and proc.poll() is None, 'the graph did not come up:\n' + err_path.read_text()[-4000:]
+        hogs = [subprocess.Popen([sys.executable, '-c', hog], start_new_session=True)
+                for _ in range(os.cpu_count() or 2)]
+        assert '[done]' not in executive_log.read_text(errors='replace')  # the episode is still ahead of them
+        proc.wait(timeout=EPISODE_TIMEOUT_S + 60)
+        assert all(h.poll() is None for h in hogs)  # spinning to the end
     finally:
         for h in hogs:
             h.kill()
             h.wait(timeout=10)
+        if proc.poll() is None:  # a failed test: the launcher stops its children (SIGINT), bounded
+            proc.send_signal(signal.SIGINT)
+            proc.wait(timeout=60)
+    run = LauncherRun(proc.returncode, out_path.read_text(), err_path.read_text(), out)
     assert_episode_ok(run, 'counter', 'avplug', COUNTER_SEED)
 
 
