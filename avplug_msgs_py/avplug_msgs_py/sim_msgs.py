@@ -28,9 +28,11 @@ Topic ``names.SIM_STATUS_TOPIC`` (``/sim/status``) — std_msgs/String (latched)
 Topic ``names.SIM_TARGET_MASK_TOPIC`` — sensor_msgs/Image ``mono8`` (255 = target), same stamp as the colour image.
 Topic ``names.SIM_SCENE_MARKERS_TOPIC`` — visualization_msgs/MarkerArray (latched): one TRIANGLE_LIST marker per
   fixed body and object (``ns = 'sim_scene'``, frame ``world``, ``text`` = the object's name), after a DELETEALL.
+  Published already serialized (``scene_markers_cdr``): subscribers get an ordinary MarkerArray.
 """
 from __future__ import annotations
 
+import struct
 from typing import Optional, Sequence
 
 import numpy as np
@@ -38,14 +40,16 @@ from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
 from nav_msgs.srv import GetPlan
 from std_msgs.msg import String
+from visualization_msgs.msg import Marker
 
 from avplug_msgs_py import names
 from avplug_msgs_py.errors import MessageDecodeError
 from avplug_msgs_py.pose import matrix_to_pose_stamped, pose_stamped_to_matrix
-from avplug_msgs_py.stamps import StampLike, ns_to_stamp, stamp_to_ns
+from avplug_msgs_py.stamps import StampLike, ns_to_stamp, stamp_to_ns, to_stamp
 from avplug_msgs_py.status import json_to_string_msg, string_msg_to_json
 
 REFUSED_PREFIX = 'refused: '
+SCENE_MARKER_NS = 'sim_scene'
 
 
 def approach_frame(contact_world: np.ndarray, approach_world: np.ndarray) -> np.ndarray:
@@ -150,3 +154,85 @@ def msg_to_grasp_result(msg: String) -> dict:
         if key not in d:
             raise MessageDecodeError(f'grasp result: missing key {key!r}')
     return d
+
+
+class _CdrWriter:
+    """Little-endian plain CDR (XCDR1, as rmw_fastrtps_cpp writes ROS 2 messages): each primitive aligned to its
+    size, counted from the end of the 4-byte encapsulation header; strings as uint32 length (with the NUL) + bytes
+    + NUL; sequences as a uint32 count + their elements."""
+
+    def __init__(self) -> None:
+        self._buf = bytearray(b'\x00\x01\x00\x00')  # encapsulation CDR_LE, options 0
+
+    def _align(self, size: int) -> None:
+        self._buf += bytes(-(len(self._buf) - 4) % size)
+
+    def pack(self, codes: str, *values) -> None:
+        """Primitives of one size (``struct`` codes, e.g. 'iI', 'ddd'), aligned to that size."""
+        self._align(struct.calcsize(codes[0]))
+        self._buf += struct.pack('<' + codes, *values)
+
+    def string(self, text: str) -> None:
+        raw = text.encode() + b'\0'
+        self.pack('I', len(raw))
+        self._buf += raw
+
+    def float64_rows(self, rows: np.ndarray) -> None:
+        """A sequence of all-float64 structs (geometry_msgs/Point: x, y, z): count, then the rows as they lie."""
+        rows = np.ascontiguousarray(rows, dtype='<f8')
+        self.pack('I', len(rows))
+        if len(rows):
+            self._align(8)
+            self._buf += rows.tobytes()
+
+    def getvalue(self) -> bytes:
+        return bytes(self._buf)
+
+
+def _write_marker(w: _CdrWriter, sec: int, nanosec: int, frame_id: str, marker_id: int, action: int,
+                  marker_type: int = 0, scale: float = 0.0, rgba: tuple = (0.0, 0.0, 0.0, 0.0), text: str = '',
+                  ns: str = '', points: Optional[np.ndarray] = None) -> None:
+    """One visualization_msgs/Marker, its fields in the Jazzy definition's order; the rest at their defaults."""
+    w.pack('iI', sec, nanosec)
+    w.string(frame_id)                                  # header
+    w.string(ns)
+    w.pack('iii', marker_id, marker_type, action)
+    w.pack('ddddddd', 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)  # pose: identity (Quaternion's default w = 1)
+    w.pack('ddd', scale, scale, scale)
+    w.pack('ffff', *rgba)
+    w.pack('iI', 0, 0)                                  # lifetime
+    w.pack('?', False)                                  # frame_locked
+    w.float64_rows(np.zeros((0, 3)) if points is None else points)
+    w.pack('I', 0)                                      # colors
+    w.string('')                                        # texture_resource
+    w.pack('iI', 0, 0)
+    w.string('')                                        # texture: header
+    w.string('')                                        # texture.format
+    w.pack('I', 0)                                      # texture.data
+    w.pack('I', 0)                                      # uv_coordinates
+    w.string(text)
+    w.string('')                                        # mesh_resource
+    w.string('')                                        # mesh_file.filename
+    w.pack('I', 0)                                      # mesh_file.data
+    w.pack('?', False)                                  # mesh_use_embedded_materials
+
+
+def scene_markers_cdr(bodies: Sequence[tuple[str, np.ndarray, Sequence[int]]], stamp: StampLike,
+                      frame_id: str = names.WORLD_FRAME) -> bytes:
+    """The scene's visualization_msgs/MarkerArray, serialized (rclpy's ``Publisher.publish`` sends bytes as they
+    are): a DELETEALL, then per body (name, triangle vertices (3·F, 3) in metres in ``frame_id``, RGB 0–255) one
+    TRIANGLE_LIST marker, id = its index from 0, ``ns`` ``SCENE_MARKER_NS``, ``text`` = the name, scale 1, alpha 1.
+
+    Byte for byte what ``rclpy.serialization.serialize_message`` makes of the same MarkerArray (tested), written
+    with numpy: a tier-3 scene's ~160,000 vertices took 0.9 s as geometry_msgs/Point objects, here ~1 ms."""
+    t = to_stamp(stamp)
+    w = _CdrWriter()
+    w.pack('I', 1 + len(bodies))
+    _write_marker(w, 0, 0, '', 0, Marker.DELETEALL)
+    for i, (name, vertices_m, rgb) in enumerate(bodies):
+        vertices_m = np.asarray(vertices_m, dtype=np.float64)
+        if vertices_m.ndim != 2 or vertices_m.shape[1] != 3 or len(vertices_m) % 3:
+            raise ValueError(f'{name}: triangle vertices must be (3*F, 3), got {vertices_m.shape}')
+        _write_marker(w, t.sec, t.nanosec, frame_id, i, Marker.ADD, Marker.TRIANGLE_LIST, 1.0,
+                      (rgb[0] / 255.0, rgb[1] / 255.0, rgb[2] / 255.0, 1.0), name, SCENE_MARKER_NS, vertices_m)
+    return w.getvalue()

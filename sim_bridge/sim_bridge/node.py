@@ -32,14 +32,14 @@ from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np
-from geometry_msgs.msg import Point, PoseStamped
+from geometry_msgs.msg import PoseStamped
 from nav_msgs.srv import GetPlan
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
-from std_msgs.msg import ColorRGBA, String
+from std_msgs.msg import String
 from std_srvs.srv import Trigger
-from visualization_msgs.msg import Marker, MarkerArray
+from visualization_msgs.msg import MarkerArray
 
 from avplug_msgs_py import names, sim_msgs
 from avplug_msgs_py.camera_info import intrinsics_to_camera_info
@@ -112,28 +112,10 @@ def parse_initial_view(text: str, sphere) -> Optional[View]:
     return View.from_arrays(sphere.position(theta, phi), (cx, cy, 0.0))
 
 
-def scene_markers(world: SimWorld, stamp) -> MarkerArray:
-    """One TRIANGLE_LIST marker per fixed body and object (ns 'sim_scene'), after a DELETEALL."""
-    arr = MarkerArray()
-    clear = Marker()
-    clear.action = Marker.DELETEALL
-    arr.markers.append(clear)
-    for i, (name, mesh, color, is_target) in enumerate(world.scene_meshes()):
-        m = Marker()
-        m.header.frame_id = names.WORLD_FRAME
-        m.header.stamp = stamp
-        m.ns = 'sim_scene'
-        m.id = i
-        m.type = Marker.TRIANGLE_LIST
-        m.action = Marker.ADD
-        m.pose.orientation.w = 1.0
-        m.scale.x = m.scale.y = m.scale.z = 1.0
-        m.color = ColorRGBA(r=color[0] / 255.0, g=color[1] / 255.0, b=color[2] / 255.0, a=1.0)
-        m.text = name
-        tri = np.asarray(mesh.vertices, dtype=np.float64)[np.asarray(mesh.faces).reshape(-1)]
-        m.points = [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in tri]
-        arr.markers.append(m)
-    return arr
+def scene_markers(world: SimWorld, stamp) -> bytes:
+    """The scene's MarkerArray, serialized (``sim_msgs.scene_markers_cdr``): every fixed body and object as posed."""
+    return sim_msgs.scene_markers_cdr([(name, np.asarray(mesh.vertices)[np.asarray(mesh.faces).reshape(-1)], color)
+                                       for name, mesh, color, _is_target in world.scene_meshes()], stamp)
 
 
 class SimBridge(Node):

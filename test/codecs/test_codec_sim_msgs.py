@@ -50,3 +50,53 @@ def test_sim_msgs_trajectory_and_result():
     assert sim_msgs.msg_to_grasp_result(sim_msgs.grasp_result_to_msg(d)) == d
     with pytest.raises(MessageDecodeError):
         sim_msgs.msg_to_grasp_result(String(data='{"success": true}'))
+
+
+def _reference_scene_markers(bodies, stamp_ns):
+    """The MarkerArray the CDR writer stands for, built from message objects (as the node once did)."""
+    from geometry_msgs.msg import Point
+    from std_msgs.msg import ColorRGBA
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    from avplug_msgs_py.stamps import ns_to_stamp
+
+    arr = MarkerArray()
+    arr.markers.append(Marker(action=Marker.DELETEALL))
+    for i, (name, tri, color) in enumerate(bodies):
+        m = Marker(ns=sim_msgs.SCENE_MARKER_NS, id=i, type=Marker.TRIANGLE_LIST, action=Marker.ADD, text=name)
+        m.header.frame_id = 'world'
+        m.header.stamp = ns_to_stamp(stamp_ns)
+        m.pose.orientation.w = 1.0
+        m.scale.x = m.scale.y = m.scale.z = 1.0
+        m.color = ColorRGBA(r=color[0] / 255.0, g=color[1] / 255.0, b=color[2] / 255.0, a=1.0)
+        m.points = [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in tri]
+        arr.markers.append(m)
+    return arr
+
+
+@pytest.mark.parametrize('stamp_ns', [0, 1_797_619_117_194_551_428])
+def test_sim_msgs_scene_markers_cdr_is_what_rclpy_serializes(stamp_ns):
+    """The numpy CDR writer lays out rclpy's own bytes for the same MarkerArray (odd name lengths move the alignment
+    of every later field): same length, equal wherever Fast-CDR writes data (its padding bytes are left
+    uninitialized; ours are zero), and it reads back as that MarkerArray."""
+    from rclpy.serialization import deserialize_message, serialize_message
+    from visualization_msgs.msg import MarkerArray
+
+    rng = np.random.default_rng(3)
+    bodies = [('table', rng.normal(size=(36, 3)), (200, 180, 150)), ('a', rng.normal(size=(3, 3)), (255, 0, 0)),
+              ('empty', np.zeros((0, 3)), (1, 2, 3)), ('spiral_bulb_4', rng.normal(size=(9, 3)), (0, 0, 255))]
+    raw = sim_msgs.scene_markers_cdr(bodies, stamp_ns)
+    reference = _reference_scene_markers(bodies, stamp_ns)
+    ref_raw = serialize_message(reference)
+    assert len(raw) == len(ref_raw)
+    assert all(a == b or a == 0 for a, b in zip(raw, ref_raw))
+    back = deserialize_message(raw, MarkerArray)
+    assert back == deserialize_message(ref_raw, MarkerArray)  # colours as float32 on both sides
+    assert [m.text for m in back.markers] == ['', 'table', 'a', 'empty', 'spiral_bulb_4']
+    got = np.array([[p.x, p.y, p.z] for p in back.markers[1].points])
+    assert np.array_equal(got, bodies[0][1])
+
+
+def test_sim_msgs_scene_markers_cdr_refuses_vertices_that_are_not_triangles():
+    with pytest.raises(ValueError, match='bad: triangle vertices must be'):
+        sim_msgs.scene_markers_cdr([('bad', np.zeros((4, 3)), (0, 0, 0))], 0)
