@@ -219,10 +219,11 @@ def test_bench_target_all_builds_one_configuration_per_target():
 
 def test_bench_target_mug_rollout_records_its_target(tmp_path):
     """``--target mug``: one AVPLUG rollout on tabletop tier 1 (the Dex-Net 3.0 oracle, its grasps precomputed on
-    the mug) completes; results.json and table.md say mug."""
+    the mug) runs to its end (a grasp or the 6-step bound: plumbing, not performance); results.json and table.md
+    say mug."""
     out = tmp_path / 'mug'
     proc = _bench('--target', 'mug', '--scene', 'tabletop', '--tier', '1', '--policy', 'avplug', '--rollouts', '1',
-                  '--seed', '0', '--probe-scenes', '0', '--jobs', '0', '--max-steps', '40', '--out', str(out))
+                  '--seed', '0', '--probe-scenes', '0', '--jobs', '0', '--max-steps', '6', '--out', str(out))
     assert proc.returncode == 0, proc.stderr[-4000:]
     data = json.loads((out / 'results.json').read_text())
     (rec,) = data['rollouts']
