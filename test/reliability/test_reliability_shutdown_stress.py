@@ -39,10 +39,12 @@ ROOT = Path(__file__).resolve().parents[2]
 LAUNCHER = ROOT / 'ros_ws' / 'run_graph.sh'
 
 # name -> (argv builder (tmp dir, trial) -> argv, latest stop moment (s) after start)
-# the latest moment covers the executable's start-up on a loaded machine plus a stretch of running
+# the latest moment covers the executable's start-up on a loaded machine plus a stretch of running; the launcher's
+# covers its own start and its children's start-ups (the stop deferred until each is armed), its mid-episode trials
+# the rest
 LATEST_S = {'sim_bridge': 6.0, 'octree_mapper': 3.0, 'target_detector': 2.0, 'suction_grasp_planner': 2.5,
             'view_planner': 3.5, 'arm_executive': 2.0, 'avplug_live': 5.0, 'avplug-bag record': 2.0,
-            'avplug-bag play': 2.0, 'avplug-report': 2.5, 'launcher': 3.0}
+            'avplug-bag play': 2.0, 'avplug-report': 2.5, 'launcher': 2.0}
 
 
 @pytest.fixture(scope='module')
