@@ -8,18 +8,26 @@ cold against 15 warm on this machine (``run_graph.sh`` with an empty ``NUMBA_CAC
 starts dozens of such processes at once. ``scripts/bootstrap.sh`` runs this module after installing the packages, a
 build step like byte-compilation.
 
-What it runs: one short in-process episode with the ideal sensor (the robot-side planarity grasp planner with its map
-checks, the HSV detector, the map, the renderer) and one with realistic sensing and the Fetch-like arm, so the kernels
-are compiled for the argument types the nodes and the benchmark pass them; then the map's multi-threaded kernels. ``python -m sim_bridge.warm_jit``; exit 0,
-or 1 with the reason when an episode crashed (the cache then holds what compiled).
+What it runs: short in-process episodes with the ideal sensor (the robot-side planarity grasp planner with its map
+checks, the HSV detector, the map, the renderer) on the tabletop and on the counter (whose cabinet blocks sweeps, the
+path that tests one obstacle against the remaining candidates), and one with realistic sensing and the Fetch-like arm,
+so the kernels are compiled for the argument types the nodes and the benchmark pass them; then the map's
+multi-threaded kernels and the projector-shadow rule (an option no episode here uses). Last, every kernel of those
+modules must hold a compiled signature (``uncompiled_kernels``): a kernel added without a warm-up here fails the
+bootstrap instead of being compiled by each of the suite's processes that meets it first (a fresh clone's suite
+compiled five such kernels and signatures, 2026-12-18). ``python -m sim_bridge.warm_jit``; exit 0, or 1 with the
+reason when an episode crashed or a kernel was left cold (the cache then holds what compiled).
 """
 from __future__ import annotations
 
 import sys
 import time
 
-# (sensing, arm): the two sensor models select different kernels (sim_bridge.sensing only for realistic)
-WARM_EPISODES = (('ideal', 'floating'), ('realistic', 'fetch'))
+# (scene, sensing, arm): the two sensor models select different kernels (sim_bridge.sensing only for realistic)
+WARM_EPISODES = (('tabletop', 'ideal', 'floating'), ('counter', 'ideal', 'floating'), ('tabletop', 'realistic', 'fetch'))
+# the modules whose @numba.njit(cache=True) kernels the nodes, the benchmark and the suite call
+KERNEL_MODULES = ('avplug_nodes.core.occupancy_map', 'avplug_nodes.core.suction_grasp', 'sim_bridge.camera',
+                  'sim_bridge.sensing')
 WARM_MAX_STEPS = 3  # every kernel runs in the first step; more steps only repeat them
 
 
@@ -39,17 +47,51 @@ def _warm_parallel_map_kernels() -> None:
     occ.raycast(rng.uniform(-0.1, 0.1, size=(n, 3)), rng.normal(size=(n, 3)), 0.3)
 
 
+def _warm_projector_shadow_rule() -> None:
+    """``no_return_explain: shadow`` (the grasp planner's option, off by default): its row scan."""
+    import numpy as np
+
+    from avplug_nodes.core.suction_grasp import unexplained_no_return
+
+    depth = np.full((48, 64), 0.8, dtype=np.float32)
+    depth[:, 20:30] = np.nan
+    unexplained_no_return(depth, 525.0)
+
+
+def uncompiled_kernels(modules=KERNEL_MODULES) -> list[str]:
+    """'module.function' of every numba kernel in ``modules`` with no compiled signature in this process (kernels
+    marked ``inline='always'`` are compiled into their callers and never on their own)."""
+    import importlib
+
+    from numba.core.registry import CPUDispatcher
+
+    cold = []
+    for name in modules:
+        module = importlib.import_module(name)
+        for attr, obj in vars(module).items():
+            if (isinstance(obj, CPUDispatcher) and obj.__module__ == name
+                    and obj.targetoptions.get('inline', 'never') != 'always' and not obj.signatures):
+                cold.append(f'{name}.{attr}')
+    return cold
+
+
 def main(argv=None) -> int:
     from sim_bridge.inprocess import RolloutConfig, run_rollout_safe
 
     t0 = time.monotonic()
-    for sensing, arm in WARM_EPISODES:
-        record = run_rollout_safe(RolloutConfig('tabletop', 1, 'avplug', seed=0, max_steps=WARM_MAX_STEPS,
+    for scene, sensing, arm in WARM_EPISODES:
+        record = run_rollout_safe(RolloutConfig(scene, 1, 'avplug', seed=0, max_steps=WARM_MAX_STEPS,
                                                 detector='hsv', oracle='planarity', sensing=sensing, arm=arm))
         if str(record.get('failure') or '').startswith('crash'):
-            print(f'warm_jit: the {sensing} episode crashed: {record["failure"]}', file=sys.stderr)
+            print(f'warm_jit: the {scene} {sensing} episode crashed: {record["failure"]}', file=sys.stderr)
             return 1
     _warm_parallel_map_kernels()
+    _warm_projector_shadow_rule()
+    cold = uncompiled_kernels()
+    if cold:
+        print(f'warm_jit: no warm-up compiled {", ".join(cold)}: add one (sim_bridge/sim_bridge/warm_jit.py)',
+              file=sys.stderr)
+        return 1
     print(f'warm_jit: numba kernels compiled and cached in {time.monotonic() - t0:.0f} s', file=sys.stderr)
     return 0
 

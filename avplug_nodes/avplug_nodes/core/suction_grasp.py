@@ -161,7 +161,9 @@ class GripperModel:
         inflated[:, 1] += r
         inflated[:, 3] += r
         inflated[:, 4] += r
-        centre = np.zeros(3) if exclude_centre is None else np.asarray(exclude_centre, dtype=np.float64).reshape(3)
+        # contiguous float64 like every other argument: a strided view (a pose's column) is another numba signature
+        centre = (np.zeros(3) if exclude_centre is None
+                  else np.ascontiguousarray(exclude_centre, dtype=np.float64).reshape(3))
         r2 = float(exclude_radius_m) ** 2 if exclude_centre is not None else -1.0
         if keep_halfspace is None:
             keep_n, keep_d = np.zeros(3), -1.0
@@ -1084,7 +1086,9 @@ class SuctionGraspPlanner:
         order = feasible[np.lexsort((centre_dist[feasible], -rank_q[feasible]))]
         collision_free = np.zeros(n, dtype=bool)
         checked = np.zeros(n, dtype=bool)
-        scene = {'depth': np.ascontiguousarray(depth), 'is_target': np.ascontiguousarray(valid_full),
+        # writable C float32: a read-only depth (decoded in place from a ROS message) is another numba signature,
+        # compiled again by every process that meets it first
+        scene = {'depth': np.require(depth, np.float32, ('C', 'W')), 'is_target': np.ascontiguousarray(valid_full),
                  'intrinsics': intrinsics, 'up': np.ascontiguousarray(R_wc.T @ WORLD_UP)}
         use_map = occupancy is not None and p.check_map
         sweeps = None
