@@ -223,8 +223,9 @@ def scene_markers_cdr(bodies: Sequence[tuple[str, np.ndarray, Sequence[int]]], s
     are): a DELETEALL, then per body (name, triangle vertices (3·F, 3) in metres in ``frame_id``, RGB 0–255) one
     TRIANGLE_LIST marker, id = its index from 0, ``ns`` ``SCENE_MARKER_NS``, ``text`` = the name, scale 1, alpha 1.
 
-    Byte for byte what ``rclpy.serialization.serialize_message`` makes of the same MarkerArray (tested), written
-    with numpy: a tier-3 scene's ~160,000 vertices took 0.9 s as geometry_msgs/Point objects, here ~1 ms."""
+    Laid out as ``rclpy.serialization.serialize_message`` lays out the same MarkerArray, its padding bytes aside
+    (Fast-CDR leaves them uninitialized, these are zero; tested), and written with numpy: a tier-3 scene's ~160,000
+    vertices took 0.9 s as geometry_msgs/Point objects, here ~1 ms."""
     t = to_stamp(stamp)
     w = _CdrWriter()
     w.pack('I', 1 + len(bodies))

@@ -24,11 +24,12 @@ import sys
 import time
 
 # (scene, sensing, arm): the two sensor models select different kernels (sim_bridge.sensing only for realistic)
-WARM_EPISODES = (('tabletop', 'ideal', 'floating'), ('counter', 'ideal', 'floating'), ('tabletop', 'realistic', 'fetch'))
+WARM_EPISODES = (('tabletop', 'ideal', 'floating'), ('counter', 'ideal', 'floating'),
+                 ('tabletop', 'realistic', 'fetch'))
 # the modules whose @numba.njit(cache=True) kernels the nodes, the benchmark and the suite call
 KERNEL_MODULES = ('avplug_nodes.core.occupancy_map', 'avplug_nodes.core.suction_grasp', 'sim_bridge.camera',
                   'sim_bridge.sensing')
-WARM_MAX_STEPS = 3  # every kernel runs in the first step; more steps only repeat them
+WARM_MAX_STEPS = 3  # every kernel runs within the first steps (uncompiled_kernels checks); more only repeat them
 
 
 def _warm_parallel_map_kernels() -> None:
