@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from graph.graph_helpers import CONTRACT_KEYS, LAUNCHER, NODES, pid_alive, started_children, wait_until
+from graph.graph_helpers import CONTRACT_KEYS, NODES, launcher_argv, pid_alive, started_children, wait_until
 from ros_helpers import default_signals
 
 pytestmark = pytest.mark.integration
@@ -44,9 +44,8 @@ def _start(tmp_path: Path, *extra: str) -> tuple[subprocess.Popen, Path, Path]:
     err = tmp_path / 'launcher.err'
     env = dict(os.environ)
     env.pop('ROS_DOMAIN_ID', None)  # the launcher reserves a domain of its own
-    proc = subprocess.Popen(['bash', str(LAUNCHER), '--scene', 'tabletop', '--tier', '1', '--seed', str(LONG_SEED),
-                             '--policy', 'gridsearch', '--out', str(out), '--no-report', '--timeout',
-                             str(RUN_TIMEOUT_S), *extra], stdout=open(tmp_path / 'launcher.out', 'w'),
+    proc = subprocess.Popen(launcher_argv(out, 'tabletop', 1, LONG_SEED, 'gridsearch', '--no-report', *extra,
+                                          timeout_s=RUN_TIMEOUT_S), stdout=open(tmp_path / 'launcher.out', 'w'),
                             stderr=open(err, 'w'), env=env, start_new_session=True, preexec_fn=default_signals)
     return proc, out, err
 

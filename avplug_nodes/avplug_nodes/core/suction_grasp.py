@@ -1097,13 +1097,13 @@ class SuctionGraspPlanner:
         frames = self._tool_frames(contact_cam[order], approach_cam[order]) if order.size else None
         no_return_world = None
         if p.check_collisions and order.size and p.sensor_near_m > 0.0:
-            no_return_world = no_return_points(depth, intrinsics, p.sensor_near_m, self._gripper.lip_ahead_of_camera_m,
-                                               p.no_return_blob_px, int(p.collision_stride_px),
-                                               p.no_return_step_m,
-                                               p.workcell if p.no_return_needs_workcell else 'none',
-                                               T, p.no_return_explain, p.sensor_baseline_m, p.sensor_projector_side,
-                                               p.no_return_edge_px, p.sensor_far_m if p.sensor_far_m > 0.0 else np.inf,
-                                               p.sensor_grazing_deg) @ R_wc.T + t_wc
+            no_return_world = no_return_points(
+                depth, intrinsics, near_m=p.sensor_near_m, start_m=self._gripper.lip_ahead_of_camera_m,
+                blob_px=p.no_return_blob_px, stride_px=int(p.collision_stride_px), step_m=p.no_return_step_m,
+                workcell=p.workcell if p.no_return_needs_workcell else 'none', T_world_camera=T,
+                explain=p.no_return_explain, baseline_m=p.sensor_baseline_m, projector_side=p.sensor_projector_side,
+                edge_px=p.no_return_edge_px, far_m=p.sensor_far_m if p.sensor_far_m > 0.0 else np.inf,
+                grazing_deg=p.sensor_grazing_deg) @ R_wc.T + t_wc
             if use_map and len(no_return_world):  # space a ray (of this view or an earlier one) crossed is known free
                 from avplug_nodes.core.occupancy_map import FREE
 
