@@ -75,6 +75,24 @@ def _mapped_segments(pid: int) -> set[str]:
     return set(re.findall(r'/dev/shm/(fastrtps_[0-9a-z]{16})\b', text))
 
 
+def _own_segments(pid: int) -> set[str]:
+    """The segments ``pid`` owns: of those it maps (a participant also maps the segments of the participants it
+    hears from, to read them), the ones whose lock file it holds (/proc/locks: flock holder pid and inode)."""
+    held = set()
+    for line in Path('/proc/locks').read_text().splitlines():
+        fields = line.split()
+        if len(fields) > 5 and fields[1] == 'FLOCK' and fields[4] == str(pid):
+            held.add(int(fields[5].rsplit(':', 1)[1]))
+    own = set()
+    for seg in _mapped_segments(pid):
+        try:
+            if (Path('/dev/shm') / f'{seg}_el').stat().st_ino in held:
+                own.add(seg)
+        except OSError:
+            pass
+    return own
+
+
 @pytest.mark.integration
 def test_shm_clean_removes_a_killed_nodes_segment_and_keeps_a_live_ones(tmp_path):
     """A node killed with SIGKILL leaves its segment (the leak); the cleaner removes it, not a live node's."""
@@ -84,9 +102,11 @@ def test_shm_clean_removes_a_killed_nodes_segment_and_keeps_a_live_ones(tmp_path
     victim, survivor = procs
     try:
         deadline = time.monotonic() + 60.0  # a node maps its segment within ~1 s of starting
-        while time.monotonic() < deadline and not (_mapped_segments(victim.pid) and _mapped_segments(survivor.pid)):
+        # each node's own segment: the survivor may also map the victim's (after hearing from it), which is the
+        # victim's to lose
+        while time.monotonic() < deadline and not (_own_segments(victim.pid) and _own_segments(survivor.pid)):
             time.sleep(0.1)
-        killed, kept = _mapped_segments(victim.pid), _mapped_segments(survivor.pid)
+        killed, kept = _own_segments(victim.pid), _own_segments(survivor.pid)
         assert killed and kept, 'the nodes did not map a Fast DDS segment (profile without shared memory?)'
         os.killpg(victim.pid, signal.SIGKILL)
         victim.wait(timeout=10)
