@@ -35,10 +35,14 @@ class CameraIntrinsics:
     def vertical_fov_deg(self) -> float:
         return float(np.degrees(2.0 * np.arctan2(self.height / 2.0, self.fy)))
 
+    def ray_slopes(self) -> tuple[np.ndarray, np.ndarray]:
+        """(W,) x / z of each pixel column's ray and (H,) y / z of each row's, float32."""
+        return ((np.arange(self.width, dtype=np.float32) - np.float32(self.cx)) / np.float32(self.fx),
+                (np.arange(self.height, dtype=np.float32) - np.float32(self.cy)) / np.float32(self.fy))
+
     def pixel_rays(self) -> np.ndarray:
         """H x W x 3 float32 camera-frame directions with z = 1 for every pixel centre."""
-        u = (np.arange(self.width, dtype=np.float32) - np.float32(self.cx)) / np.float32(self.fx)
-        v = (np.arange(self.height, dtype=np.float32) - np.float32(self.cy)) / np.float32(self.fy)
+        u, v = self.ray_slopes()
         rays = np.empty((self.height, self.width, 3), dtype=np.float32)
         rays[..., 0] = u[None, :]
         rays[..., 1] = v[:, None]
@@ -72,7 +76,20 @@ def transform_points(T_a_b: np.ndarray, points_b: np.ndarray) -> np.ndarray:
 
 
 def depth_to_world_points(depth_m: np.ndarray, intrinsics: CameraIntrinsics, T_world_camera: np.ndarray) -> np.ndarray:
-    """Depth image -> N x 3 float32 world points of the valid (finite, > 0) pixels only."""
-    pts = intrinsics.deproject(depth_m).reshape(-1, 3)
-    pts = pts[np.isfinite(pts).all(axis=1) & (pts[:, 2] > 0)]
+    """Depth image -> N x 3 float32 world points of the valid (finite, > 0) pixels only, in row-major pixel order.
+
+    The same points as ``deproject`` then masking, but only the valid pixels are deprojected (an episode's frame is
+    often half background beyond the range or NaN)."""
+    depth = np.asarray(depth_m, dtype=np.float32)
+    if depth.shape != (intrinsics.height, intrinsics.width):
+        raise ValueError(f'depth image is {depth.shape}, intrinsics are {intrinsics.height}x{intrinsics.width}')
+    with np.errstate(invalid='ignore'):
+        flat = np.flatnonzero(np.isfinite(depth) & (depth > 0))
+    rows, cols = np.divmod(flat, intrinsics.width)  # cheaper than np.nonzero of the 2-D mask
+    d = depth.reshape(-1)[flat]
+    u, v = intrinsics.ray_slopes()
+    pts = np.empty((d.size, 3), dtype=np.float32)
+    pts[:, 0] = u[cols] * d  # float32 products, as deproject's rays * depth
+    pts[:, 1] = v[rows] * d
+    pts[:, 2] = d
     return transform_points(T_world_camera, pts).astype(np.float32)

@@ -208,16 +208,22 @@ def _object_approach_hit(scene: Scene, poses: dict, T_contact: np.ndarray, gripp
     contact (the patch the cup seals on): the shaft, camera or flange must not run into the target itself."""
     R, c = T_contact[:3, :3], T_contact[:3, 3]
     reach = standoff_m + gripper.length_m + gripper.radius_m
+    radial_m = gripper.radius_m + 1e-3
     best, best_s = None, -1.0
     for o in scene.objects:
         T = poses[o.name]
+        # the cull below keeps tool-frame points with -reach <= z <= radius_m within radial_m of the axis: all lie
+        # within radial_m of the axis segment, so an object whose bounding ball is farther has none (exact, and it
+        # skips posing the surface samples of every object away from the approach)
+        if _beyond_segment(o, T, spacing_m, c - R[:, 2] * reach, c + R[:, 2] * gripper.radius_m, radial_m):
+            continue
         pts = surface_points(o.mesh, spacing_m) @ T[:3, :3].T + T[:3, 3]
         if o.is_target:
             pts = pts[np.einsum('ij,ij->i', pts - c, pts - c) > target_patch_m ** 2]
         q = (pts - c) @ R  # tool frame
         # cheap cull: only points near the swept cylinder
         near = (q[:, 2] <= gripper.radius_m) & (q[:, 2] >= -reach) & \
-               (np.einsum('ij,ij->i', q[:, :2], q[:, :2]) <= (gripper.radius_m + 1e-3) ** 2)
+               (np.einsum('ij,ij->i', q[:, :2], q[:, :2]) <= radial_m ** 2)
         if not near.any():
             continue
         q = q[near]
@@ -227,6 +233,15 @@ def _object_approach_hit(scene: Scene, poses: dict, T_contact: np.ndarray, gripp
             if s > best_s:
                 best, best_s = o.name, s
     return best, best_s
+
+
+def _beyond_segment(obj, T_world_object: np.ndarray, spacing_m: float, a: np.ndarray, b: np.ndarray,
+                    margin_m: float) -> bool:
+    """True when every surface sample of ``obj`` (posed by ``T_world_object``) is farther than ``margin_m`` from the
+    world segment a-b, by its bounding ball (``surface_blocks``): a conservative, exact-when-True test."""
+    _, centre, radius = surface_blocks(obj.mesh, spacing_m)
+    centre_w = T_world_object[:3, :3] @ centre + T_world_object[:3, 3]
+    return bool(_segment_distance(centre_w[None, :], a, b)[0] > radius + margin_m)
 
 
 _BLOCK_CACHE: BoundedCache[tuple] = BoundedCache(64)
@@ -338,8 +353,10 @@ def _static_path_hit(scene: Scene, T_contact: np.ndarray, standoff_m: float,
     return None
 
 
-def _set_pose(client: int, body: int, T: np.ndarray) -> None:
-    pb.resetBasePositionAndOrientation(body, T[:3, 3].tolist(), _quat_xyzw(T[:3, :3]), physicsClientId=client)
+def _set_position(client: int, body: int, T: np.ndarray, quat_xyzw: list[float]) -> None:
+    """Put ``body`` at T's position with the orientation ``quat_xyzw`` (T's rotation, converted once by the caller:
+    the conversion cost more than the physics step it preceded)."""
+    pb.resetBasePositionAndOrientation(body, T[:3, 3].tolist(), quat_xyzw, physicsClientId=client)
 
 
 def _touching(client: int, tool: int, bodies: dict[int, str]) -> Optional[str]:
@@ -422,11 +439,12 @@ def execute_grasp(scene: Scene, grasp: SuctionGrasp, params: GraspExecutionParam
                                       params.target_patch_m)
     n_steps = max(1, int(np.ceil(standoff / params.approach_step_m)))
     T = T_contact.copy()
+    quat = _quat_xyzw(T_contact[:3, :3])  # the tool only translates, on approach and lift
     for s in np.linspace(standoff, 0.0, n_steps + 1):
         if s < hit_s:
             break  # an object is touched before this point of the motion
         T[:3, 3] = T_contact[:3, 3] - approach * s
-        _set_pose(c, tool, T)
+        _set_position(c, tool, T, quat)
         static_hit = _touching(c, tool, statics)
         if static_hit is not None:
             hit, hit_s = static_hit, float(s)
@@ -459,7 +477,7 @@ def execute_grasp(scene: Scene, grasp: SuctionGrasp, params: GraspExecutionParam
 
     # 3. attach: a fixed constraint holding the target where it is relative to the tool
     pos_t, quat_t = pb.getBasePositionAndOrientation(target.body_id, physicsClientId=c)
-    inv_pos, inv_quat = pb.invertTransform(T_contact[:3, 3].tolist(), _quat_xyzw(T_contact[:3, :3]))
+    inv_pos, inv_quat = pb.invertTransform(T_contact[:3, 3].tolist(), quat)
     rel_pos, rel_quat = pb.multiplyTransforms(inv_pos, inv_quat, pos_t, quat_t)
     cid = pb.createConstraint(tool, -1, target.body_id, -1, pb.JOINT_FIXED, [0, 0, 0], rel_pos, [0, 0, 0],
                               rel_quat, physicsClientId=c)
@@ -468,10 +486,18 @@ def execute_grasp(scene: Scene, grasp: SuctionGrasp, params: GraspExecutionParam
     # 4. lift. The tool only pushes the objects its exact swept volume touches: pybullet contacts with the rest would
     # come from their convex hulls alone (e.g. the hull filling a spray bottle's neck), not from the objects.
     up_tool = T_contact[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+    lift_mid = T_contact[:3, 3] - approach * (0.5 * gripper.length_m)
+    lift_up = np.array([0.0, 0.0, params.lift_m])
+    lift_margin_m = 0.5 * gripper.length_m + gripper.radius_m + 1e-3
     for o in scene.objects:
         if o.is_target:
             continue
         T_o = before[o.name]
+        # the lifted tool stays within its half length + radius of its axis midpoint's path: farther objects are
+        # not touched (tool_path_blocked's cull), without posing their surface samples
+        if _beyond_segment(o, T_o, params.surface_spacing_m, lift_mid, lift_mid + lift_up, lift_margin_m):
+            pb.setCollisionFilterPair(tool, o.body_id, -1, -1, 0, physicsClientId=c)
+            continue
         q = (surface_points(o.mesh, params.surface_spacing_m) @ T_o[:3, :3].T + T_o[:3, 3] - T_contact[:3, 3]) \
             @ T_contact[:3, :3]
         if not gripper.sweep_hits(q, up_tool, params.lift_m).any():
@@ -481,7 +507,7 @@ def execute_grasp(scene: Scene, grasp: SuctionGrasp, params: GraspExecutionParam
     T = T_contact.copy()
     for k in range(1, n_lift + 1):
         T[2, 3] = T_contact[2, 3] + params.lift_m * k / n_lift
-        _set_pose(c, tool, T)
+        _set_position(c, tool, T, quat)
         pb.stepSimulation(physicsClientId=c)
         if k % 6 == 0 or k == n_lift:
             hit = _touching(c, tool, statics)

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Callable, Optional, Sequence
 
 import numpy as np
@@ -164,6 +165,12 @@ class SceneObject:
     is_target: bool
     body_id: int
     com_local: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    @cached_property
+    def T_body_mesh(self) -> np.ndarray:
+        """4x4 pose of the mesh frame in the pybullet body frame (whose origin is the centre of mass); built once,
+        since ``Scene.object_pose`` runs after every physics step of a grasp's control run."""
+        return trimesh.transformations.translation_matrix(-self.com_local)
 
 
 @dataclass
@@ -533,7 +540,7 @@ class Scene:
     def object_pose(self, obj: SceneObject) -> np.ndarray:
         """4x4 T_world_object (the mesh frame) of one object."""
         pos, quat = pb.getBasePositionAndOrientation(obj.body_id, physicsClientId=self.client)
-        return pose_from_pybullet(pos, quat) @ trimesh.transformations.translation_matrix(-obj.com_local)
+        return pose_from_pybullet(pos, quat) @ obj.T_body_mesh
 
     def object_poses(self) -> dict[str, np.ndarray]:
         return {o.name: self.object_pose(o) for o in self.objects}

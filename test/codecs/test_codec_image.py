@@ -9,7 +9,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import CameraInfo, Image
 
 from avplug_msgs_py.camera_info import camera_info_to_intrinsics, depth_image_to_points, intrinsics_to_camera_info
-from avplug_msgs_py.camera_model import CameraIntrinsics
+from avplug_msgs_py.camera_model import CameraIntrinsics, depth_to_world_points, transform_points
 from avplug_msgs_py.errors import MessageDecodeError
 from avplug_msgs_py.image import array_to_image, image_to_array, image_to_depth_m, image_to_rgb
 from codec_helpers import wire
@@ -186,6 +186,26 @@ def test_codec_camera_info_depth_to_points():
                                            depth[2, 5]], rtol=1e-6)
     with pytest.raises(MessageDecodeError, match=r'Image\.height/width: expected 6x8'):
         depth_image_to_points(array_to_image(depth[:5], '32FC1', FRAME, 0), intrinsics_to_camera_info(intr, FRAME, 0))
+
+
+def test_camera_model_world_points_are_the_deprojected_valid_pixels():
+    """depth_to_world_points deprojects only the valid pixels: the very float32 points of ``deproject`` + mask +
+    transform, in row-major order; NaN, inf, 0 and negative depths give no point."""
+    rng = np.random.default_rng(5)
+    intr = CameraIntrinsics(width=64, height=48, fx=55.4, fy=55.4, cx=31.5, cy=23.5)
+    depth = rng.uniform(0.3, 2.0, (48, 64)).astype(np.float32)
+    depth[rng.random((48, 64)) < 0.4] = np.nan
+    depth[0, :4], depth[1, :3], depth[2, 2], depth[3, 31] = 0.0, -1.0, np.inf, -np.inf
+    T = np.eye(4)
+    T[:3, :3] = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    T[:3, 3] = (0.1, -0.2, 0.9)
+    organized = intr.deproject(depth).reshape(-1, 3)
+    expected = transform_points(T, organized[np.isfinite(organized).all(axis=1) & (organized[:, 2] > 0)])
+    got = depth_to_world_points(depth, intr, T)
+    assert got.dtype == np.float32 and got.shape == (int((np.isfinite(depth) & (depth > 0)).sum()), 3)
+    np.testing.assert_array_equal(got, expected.astype(np.float32))
+    with pytest.raises(ValueError, match='depth image is'):
+        depth_to_world_points(depth[:5], intr, T)
 
 
 def _info_with_k(**changes) -> CameraInfo:

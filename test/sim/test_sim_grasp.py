@@ -289,3 +289,30 @@ def test_sim_world_restore_after_an_executed_grasp_gives_back_the_settled_scene(
         assert again.target_lift_m == pytest.approx(first.target_lift_m, abs=1e-9)
     finally:
         w.close()
+
+
+def test_sim_grasp_bounding_ball_cull_never_drops_a_near_object():
+    """_beyond_segment (the execution's cull before posing an object's surface samples) says 'beyond' only when
+    every sample is farther than the margin from the segment: checked against the samples themselves, for random
+    poses and segments around a box."""
+    from sim_bridge.grasp_execution import _beyond_segment, _segment_distance, surface_points
+
+    class _Obj:
+        mesh = trimesh.creation.box((0.06, 0.04, 0.12))
+
+    rng = np.random.default_rng(3)
+    spacing_m = 0.005
+    local = surface_points(_Obj.mesh, spacing_m)
+    verdicts = []
+    for _ in range(300):
+        T = np.eye(4)
+        T[:3, :3] = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+        T[:3, 3] = rng.uniform(-0.1, 0.1, 3)
+        a, b = rng.uniform(-0.2, 0.2, 3), rng.uniform(-0.2, 0.2, 3)
+        margin_m = float(rng.uniform(0.0, 0.1))
+        beyond = _beyond_segment(_Obj, T, spacing_m, a, b, margin_m)
+        nearest_m = _segment_distance(local @ T[:3, :3].T + T[:3, 3], a, b).min()
+        if beyond:
+            assert nearest_m > margin_m
+        verdicts.append(beyond)
+    assert 0 < sum(verdicts) < len(verdicts)  # both verdicts occur, so the check above is exercised
