@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from avplug_nodes.core import graspability as gg
-from avplug_nodes.core.sphere import SCENE_SPHERES, View
+from avplug_nodes.core.sphere import SCENE_SPHERES, View, VisitedViews
 from avplug_nodes.core.suction_grasp import SuctionGraspParams
 from avplug_nodes.core.view_planner import AvplugParams, AvplugPlanner
 from graspability_scenarios import (BOX_EXTENTS, FIXTURE, SCENARIOS, STATUS_CODES, box_mesh, lying_box_pose,
@@ -365,6 +365,36 @@ def test_planner_graspability_respects_refused_and_visited_views(mesh):
     third = pl.plan(occ, np.zeros((0, 3)), second.best, np.random.default_rng(0))
     assert third.info['case'] == 'partial_remembered' and third.info['chosen_graspability'] > 0
     assert not pl._visited.mask(np.array([v.p for v in third.views]), np.array([v.c for v in third.views])).any()
+
+
+@pytest.mark.parametrize('keep', [True, False])
+def test_planner_a_view_that_showed_the_target_is_not_offered_again_after_a_recovery(mesh, keep):
+    """keep_target_seen_visits: the planner is asked only when no grasp cleared the threshold, so a view whose frame
+    showed the target is a fruitless one; it stays visited through the zero-gain recovery (which forgets the other
+    visits). Off, the same plan as before the recovery comes back (the loop of issue 11's counter rollouts)."""
+    T = lying_box_pose(0.0, 0.0, 0.0)
+    start = View.from_arrays(TABLETOP.position(50.0, 20.0))
+    occ, pts_start = box_scene(T, start.p)
+    params = AvplugParams(graspability_gain=True, remember_target_points=False, keep_target_seen_visits=keep)
+    pl = AvplugPlanner(TABLETOP, mesh, params)
+    pl.reset(start)
+    first = pl.plan(occ, pts_start, start, np.random.default_rng(0))
+    assert first.status == 'ok'
+    fruitless = first.best  # the camera goes there, sees the box, and the grasp planner finds nothing
+    _, pts_there = box_scene(T, fruitless.p)
+    assert len(pts_there)
+    pl.plan(occ, pts_there, fruitless, np.random.default_rng(0))
+    # back at the start, seeing nothing of the target in a fully known map: zero gain, the caller resets the map
+    assert pl.plan(occ, np.zeros((0, 3)), start, np.random.default_rng(0)).status == 'zero_gain'
+    again = pl.plan(occ, pts_start, start, np.random.default_rng(0))
+    assert again.status == 'ok'
+    near = VisitedViews(params.min_revisit_angle_deg)
+    near.add(fruitless)
+    offered = near.mask(np.array([v.p for v in again.views]), np.array([v.c for v in again.views]))
+    if keep:
+        assert not offered.any()
+    else:
+        assert offered.any() and again.best == first.best
 
 
 def test_planner_graspability_registers_once_while_the_points_fit(mesh):

@@ -42,7 +42,7 @@ One ``plan`` call, on the occupancy map M of the current episode (states -1 unkn
    aim every candidate at *unknown cells*; once the target is seen but not graspable and its surroundings are known,
    the partial case's few remaining cells keep yielding the same high-gain view from which the target is not graspable
    (or not even visible), zero gain follows, the map is reset and the same view is chosen again, until H = 212.
-   Two additions break that loop, both parameters:
+   Three additions break that loop, all parameters:
    * ``target_views`` (default on): whenever target points are known (the frame's, or the remembered ones) — the
      planner is only asked when no grasp cleared the threshold — candidate views whose optical axis passes through a
      target point are added: outward rays from ``num_target_view_points`` target points (drawn with ``rng``) to the
@@ -57,6 +57,11 @@ One ``plan`` call, on the occupancy map M of the current episode (states -1 unkn
      centre) AND optical axis are both within that angle of a view visited since the last recovery (the planner's
      own ``zero_gain`` answer, after which the caller resets the map; the current view stays visited) is not
      proposed. Visited views are the ``current_view`` of every ``plan`` call and the ``reset`` view.
+   * ``keep_target_seen_visits`` (default on, since 2026-12-23): a visited view whose frame showed the target (the
+     ``target_points_world`` of its ``plan`` call are not empty) stays visited for the whole episode, through the
+     recoveries: the target was seen from there without a grasp, and a map reset changes neither. Without it, once
+     the target's graspable side lay outside what the planner expected, the views after each reset repeated the
+     ones before it until H (5 counter rollouts of the 2026-12-23 Table 4.1 sweep, 7-58 resets each).
    ``target_views=False, min_revisit_angle_deg=0`` is the seed's plain behaviour.
 7. Resolution is the episode's map choice: ``avplug_nodes.core.episode.choose_resolution`` (seed §4: 1 cm fully
    occluded, 3 cm otherwise).
@@ -154,6 +159,8 @@ class AvplugParams:
     num_target_view_points: int = param(16, 'target points the target views are aimed at', low=1)
     min_revisit_angle_deg: float = param(8.0, 'no candidate this close (position and axis) to a visited view; 0: off '
                                               '(deg)', low=0.0, high=180.0, high_open=True)
+    keep_target_seen_visits: bool = param(True, 'a visited view whose frame showed the target (and no grasp) stays '
+                                                'visited for the whole episode, through map resets (step 6)')
     # step 8: the graspability gain (on by default; off: steps 1-7 exactly, the seed's AVPLUG)
     graspability_gain: bool = param(True, 'step 8: add the expected graspable target area G of each view to the '
                                            'objective, and views aimed along the target surface normals')
@@ -256,6 +263,7 @@ class AvplugPlanner:
         self._planning_points = np.zeros((0, 3))  # the target points the last candidate_locations used
         self._visited = VisitedViews(params.min_revisit_angle_deg)  # since the last recovery
         self._refused = VisitedViews(max(params.min_revisit_angle_deg, REFUSED_VIEW_ANGLE_DEG))  # whole episode
+        self._target_seen = VisitedViews(params.min_revisit_angle_deg)  # whole episode (keep_target_seen_visits)
         self.grasp_model: Optional[grasp_gain.GraspabilityModel] = None
         if params.graspability_gain:  # step 8: the mesh's graspable surface (cached per mesh) and its registrar
             self.grasp_model = grasp_gain.graspability_model(target_mesh, params.graspability_elements, grasp_params)
@@ -272,6 +280,7 @@ class AvplugPlanner:
         self._visited.clear()
         self._visited.add(initial_view)
         self._refused.clear()
+        self._target_seen.clear()
         self._clear_grasp_memory()
 
     def note_refused(self, view: View) -> None:
@@ -281,8 +290,9 @@ class AvplugPlanner:
     def visited_mask(self, positions: np.ndarray, look_at: np.ndarray) -> np.ndarray:
         """N bool: the candidate (p, c) lies within ``min_revisit_angle_deg`` of a visited view in both camera
         position direction (from the sphere centre) and optical axis (module docstring, step 6), or near a view the
-        arm refused."""
-        return self._visited.mask(positions, look_at) | self._refused.mask(positions, look_at)
+        arm refused, or near a view that showed the target (``keep_target_seen_visits``)."""
+        return (self._visited.mask(positions, look_at) | self._refused.mask(positions, look_at)
+                | self._target_seen.mask(positions, look_at))
 
     def _remember(self, pts: np.ndarray) -> np.ndarray:
         """Merge the frame's target points into the episode's (1 cm voxel-deduplicated, capped); return the points
@@ -672,6 +682,11 @@ class AvplugPlanner:
                                                                           is_target, info)
             t['graspability'] = time.perf_counter()
         self._visited.add(current_view)
+        if p.keep_target_seen_visits and len(target_points_world):
+            # the planner is asked only when no grasp cleared the threshold: the target was seen from here and is
+            # not graspable from here, and a map reset changes neither (without this, the views after each
+            # recovery repeated those before it until H: issue 11's counter rollouts that only AVPLUG failed)
+            self._target_seen.add(current_view)
         fresh = ~self.visited_mask(P, C)
         info['num_revisits_dropped'] = int((~fresh).sum())
         if p.graspability_gain:
