@@ -237,8 +237,9 @@ def _object_approach_hit(scene: Scene, poses: dict, T_contact: np.ndarray, gripp
 
 def _beyond_segment(obj, T_world_object: np.ndarray, spacing_m: float, a: np.ndarray, b: np.ndarray,
                     margin_m: float) -> bool:
-    """True when every surface sample of ``obj`` (posed by ``T_world_object``) is farther than ``margin_m`` from the
-    world segment a-b, by its bounding ball (``surface_blocks``): a conservative, exact-when-True test."""
+    """True when every surface sample of ``obj`` (a scene object: its ``mesh``, object frame; posed by
+    ``T_world_object``) is farther than ``margin_m`` from the world segment a-b (metres), by the samples' bounding
+    ball (``surface_blocks``): conservative, so True is exact."""
     _, centre, radius = surface_blocks(obj.mesh, spacing_m)
     centre_w = T_world_object[:3, :3] @ centre + T_world_object[:3, 3]
     return bool(_segment_distance(centre_w[None, :], a, b)[0] > radius + margin_m)
