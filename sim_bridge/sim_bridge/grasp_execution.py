@@ -239,24 +239,32 @@ def _beyond_segment(obj, T_world_object: np.ndarray, spacing_m: float, a: np.nda
                     margin_m: float) -> bool:
     """True when every surface sample of ``obj`` (a scene object: its ``mesh``, object frame; posed by
     ``T_world_object``) is farther than ``margin_m`` from the world segment a-b (metres), by the samples' bounding
-    ball (``surface_blocks``): conservative, so True is exact."""
-    _, centre, radius = surface_blocks(obj.mesh, spacing_m)
+    ball (``surface_ball``): conservative, so True is exact."""
+    centre, radius = surface_ball(obj.mesh, spacing_m)
     centre_w = T_world_object[:3, :3] @ centre + T_world_object[:3, 3]
     return bool(_segment_distance(centre_w[None, :], a, b)[0] > radius + margin_m)
 
 
-_BLOCK_CACHE: BoundedCache[tuple] = BoundedCache(64)
+_BALL_CACHE: BoundedCache[tuple] = BoundedCache(64)
+_BLOCK_CACHE: BoundedCache[PointBlocks] = BoundedCache(64)
+
+
+def surface_ball(mesh: trimesh.Trimesh, spacing_m: float) -> tuple[np.ndarray, float]:
+    """(centre, radius) of a ball holding every ``surface_points`` sample, object frame, metres; cached per mesh."""
+    def build() -> tuple[np.ndarray, float]:
+        pts = surface_points(mesh, spacing_m)
+        centre = 0.5 * (pts.min(axis=0) + pts.max(axis=0))
+        return centre, float(np.linalg.norm(pts - centre, axis=1).max())
+
+    return _BALL_CACHE.get((mesh_digest(mesh), float(spacing_m)), build)
 
 
 def surface_blocks(mesh: trimesh.Trimesh, spacing_m: float) -> tuple[PointBlocks, np.ndarray, float]:
-    """(``surface_points`` grouped into 2 cm blocks, the centre and radius of a ball holding them all), object frame,
-    for the sweep kernel; cached per mesh."""
-    def build() -> tuple[PointBlocks, np.ndarray, float]:
-        pts = surface_points(mesh, spacing_m)
-        centre = 0.5 * (pts.min(axis=0) + pts.max(axis=0))
-        return PointBlocks.build(pts), centre, float(np.linalg.norm(pts - centre, axis=1).max())
-
-    return _BLOCK_CACHE.get((mesh_digest(mesh), float(spacing_m)), build)
+    """(``surface_points`` grouped into 2 cm blocks, then ``surface_ball``'s centre and radius), object frame, for the
+    sweep kernel; cached per mesh."""
+    blocks = _BLOCK_CACHE.get((mesh_digest(mesh), float(spacing_m)),
+                              lambda: PointBlocks.build(surface_points(mesh, spacing_m)))
+    return (blocks, *surface_ball(mesh, spacing_m))
 
 
 class SceneSurface:
