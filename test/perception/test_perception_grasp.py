@@ -165,6 +165,57 @@ def test_perception_grasp_approach_blocked_by_clutter_is_rejected():
         assert blocked.best.quality >= 0.75
 
 
+def test_perception_grasp_keeps_its_clearance_from_obstacles_but_not_from_the_target():
+    """An 18 mm square red post top (the cup's 15 mm ring fits only near its centre), camera straight above, and a
+    10 mm grey post rising 50 mm higher beside it, its near face 14.5 mm from the target's centre: the 25 mm shaft
+    of the central grasp passes it about 2 mm away. Exact (no clearance), that grasp is taken; with the default
+    clearance every grasp whose gripper, widened by it, would touch a post point is rejected as a collision. Without
+    the grey post the clearance changes nothing: the target's own surface is not an obstacle it is kept from. Every
+    pixel is an obstacle point here (stride 1), so "touch" is exact."""
+    from avplug_nodes.core.suction_grasp import DEFAULT_GRIPPER, GripperModel
+
+    def frame(with_post: bool) -> RGBDFrame:
+        scene = _table(SyntheticScene())
+        scene.add_box((0.018, 0.018, 0.05), (0.0, 0.0, 0.025), RED, is_target=True)
+        if with_post:
+            scene.add_box((0.01, 0.01, 0.10), (0.0, 0.0145 + 0.005, 0.05), GREY)
+        return scene.render(look_at_pose(np.array([0.0, 0.0, 0.45]), np.array([0.0, 0.0, 0.05])))
+
+    clearance = SuctionGraspParams().obstacle_clearance_m
+    assert clearance == pytest.approx(0.003)
+    g = DEFAULT_GRIPPER
+    widened = GripperModel(cup_diameter_m=g.cup_diameter_m + 2 * clearance,
+                           shaft_diameter_m=g.shaft_diameter_m + 2 * clearance,
+                           camera_body_x_m=g.camera_body_x_m + 2 * clearance,
+                           camera_body_y_m=g.camera_body_y_m + 2 * clearance,
+                           flange_diameter_m=g.flange_diameter_m + 2 * clearance)
+    near = frame(True)
+    post_mask = np.isfinite(near.depth_m) & ~near.target_mask_gt & (near.depth_m < 0.39)  # the post's top face
+    assert post_mask.sum() > 50
+    v, u = np.nonzero(post_mask)
+    z = near.depth_m[v, u]
+    k = near.intrinsics
+    post_cam = np.stack([(u - k.cx) / k.fx * z, (v - k.cy) / k.fy * z, z], axis=1)
+    post_world = post_cam @ near.T_world_camera[:3, :3].T + near.T_world_camera[:3, 3]
+
+    def touches(model: GripperModel, grasp) -> bool:
+        T = grasp_pose_matrix(grasp, near.T_world_camera)
+        q = (post_world - T[:3, 3]) @ T[:3, :3]
+        standoff = float((T[:3, 3] - near.T_world_camera[:3, 3]) @ T[:3, 2])
+        return bool(model.sweep_hits(q, (0.0, 0.0, -1.0), standoff).any())
+
+    exact, _ = _plan(near, SuctionGraspParams(obstacle_clearance_m=0.0, collision_stride_px=1))
+    assert exact.status == 'ok' and exact.best.collision_free
+    assert not touches(g, exact.best) and touches(widened, exact.best)  # free, but by less than the clearance
+    kept, _ = _plan(near, SuctionGraspParams(collision_stride_px=1))
+    assert kept.rejections.get('collision', 0) > exact.rejections.get('collision', 0)
+    assert kept.status == 'no_grasp' or not touches(widened, kept.best)
+    alone_exact, _ = _plan(frame(False), SuctionGraspParams(obstacle_clearance_m=0.0))
+    alone, _ = _plan(frame(False))
+    assert alone.status == alone_exact.status == 'ok'
+    assert np.allclose(alone.best.contact_world, alone_exact.best.contact_world)
+
+
 def test_perception_grasp_empty_mask_is_not_visible(box_frame):
     planner = SuctionGraspPlanner()
     empty = np.zeros_like(box_frame.target_mask_gt)

@@ -28,8 +28,11 @@ candidates were rejected. Steps (every step vectorized over all candidates; only
    tested against the observed point cloud (the whole depth image at ``collision_stride_px``) minus the contact patch
    (points closer than ``contact_patch_radius_m`` to the contact). During extraction the target's own points are
    ignored, since the target leaves with the cup. Swept-volume tests are exact and analytic: for every point the
-   parameter interval over which it lies inside each shape is intersected with the sweep ([0, length]).
-   Checked and colliding -> ``collision``; feasible but never checked because a better one was free -> ``outranked``.
+   parameter interval over which it lies inside each shape is intersected with the sweep ([0, length]). Against
+   every point but the target's own, each part's radius and half sizes are widened by ``obstacle_clearance_m``
+   (3 mm; the ends stay): the cloud is tested at every ``collision_stride_px``-th pixel, and an exact sweep that
+   passes along a seen occluder slips between its samples (measured: the camera body's corners brushing spray
+   bottles and bulbs 0.3-1.6 mm from a seen point; README, issue 12). Checked and colliding -> ``collision``; feasible but never checked because a better one was free -> ``outranked``.
    Ranking: quality (rounded to 1e-3), then distance to the centroid of the visible target points (Dex-Net 3.0's
    planarity-centroid baseline: among planar patches, prefer central ones).
 
@@ -275,6 +278,11 @@ class SuctionGraspParams:
     contact_patch_radius_m: float = param(0.012, 'cloud points this close to the contact are the contact patch (m)',
                                           low=0.0)
     collision_stride_px: int = param(2, 'every n-th pixel of the depth image is an obstacle point', low=1)
+    obstacle_clearance_m: float = param(0.003, "the gripper's radii and half sizes are widened by this much "
+                                               "against the cloud's obstacle points (not the target's own "
+                                               "surface): the cloud is tested every collision_stride_px pixels, so "
+                                               "a sweep that passes along a seen surface can slip between its "
+                                               "samples (m)", low=0.0)
     check_map: bool = param(True, 'also sweep the approach and the lift against the occupancy map when the plan is '
                                   'given one: occupied voxels and unknown ones are obstacles')
     map_unknown: str = param('near_occupied', "which unknown voxels are obstacles: 'all', 'near_occupied' (within "
@@ -494,30 +502,34 @@ def _point_in_sweeps(point: np.ndarray, contacts: np.ndarray, Rs: np.ndarray, di
 
 @numba.njit(cache=True)
 def _point_hits(d0: float, d1: float, d2: float, is_target: bool, R: np.ndarray, approach_len: float,
-                we0: float, we1: float, we2: float, extract_len: float, pr2: float, shapes: np.ndarray) -> bool:
-    """One point (offset d from the contact, camera frame) against both sweeps (see ``_sweep_first_hit``)."""
+                we0: float, we1: float, we2: float, extract_len: float, pr2: float, shapes: np.ndarray,
+                obstacle_shapes: np.ndarray) -> bool:
+    """One point (offset d from the contact, camera frame) against both sweeps (see ``_sweep_first_hit``): a
+    target point against the gripper's ``shapes``, any other against ``obstacle_shapes`` (widened by the clearance)."""
     if d0 * d0 + d1 * d1 + d2 * d2 < pr2:
         return False  # the contact patch
     q0 = R[0, 0] * d0 + R[1, 0] * d1 + R[2, 0] * d2
     q1 = R[0, 1] * d0 + R[1, 1] * d1 + R[2, 1] * d2
     q2 = R[0, 2] * d0 + R[1, 2] * d1 + R[2, 2] * d2
     # approach: the tool sits tau * approach before the contact, i.e. the point is at q + tau * e_z
-    if _interval_hit(q0, q1, q2, 0.0, 0.0, -1.0, approach_len, shapes):
-        return True
-    return (not is_target) and _interval_hit(q0, q1, q2, we0, we1, we2, extract_len, shapes)
+    if is_target:
+        return _interval_hit(q0, q1, q2, 0.0, 0.0, -1.0, approach_len, shapes)  # the target leaves with the cup
+    return (_interval_hit(q0, q1, q2, 0.0, 0.0, -1.0, approach_len, obstacle_shapes)
+            or _interval_hit(q0, q1, q2, we0, we1, we2, extract_len, obstacle_shapes))
 
 
 @numba.njit(cache=True)
 def _sweep_first_hit(depth: np.ndarray, is_target: np.ndarray, xs: np.ndarray, ys: np.ndarray, stride: int,
                      contact: np.ndarray, R: np.ndarray, approach_len: float, up: np.ndarray, extract_len: float,
-                     patch_r: float, shapes: np.ndarray) -> int:
+                     patch_r: float, shapes: np.ndarray, obstacle_shapes: np.ndarray) -> int:
     """Flat pixel index of the first observed point the gripper hits, -1 if none, for the sweep along -approach
     from ``approach_len`` to the contact and the lift by ``extract_len`` along ``up`` (target points are ignored
     during the lift: the target leaves with the cup).
 
     Everything is in the camera frame: points are deprojected on the fly from ``depth`` (H x W metres, NaN = no
     return; every ``stride``-th pixel; x = xs[u] * z, y = ys[v] * z), R's columns are the tool axes, ``contact`` the
-    tool origin, ``up`` the world's up direction. Points within ``patch_r`` of the contact are skipped."""
+    tool origin, ``up`` the world's up direction. Points within ``patch_r`` of the contact are skipped. Target
+    points are tested against ``shapes``, the others against ``obstacle_shapes`` (``_point_hits``)."""
     we0 = R[0, 0] * up[0] + R[1, 0] * up[1] + R[2, 0] * up[2]  # the lift in tool coordinates
     we1 = R[0, 1] * up[0] + R[1, 1] * up[1] + R[2, 1] * up[2]
     we2 = R[0, 2] * up[0] + R[1, 2] * up[1] + R[2, 2] * up[2]
@@ -528,21 +540,23 @@ def _sweep_first_hit(depth: np.ndarray, is_target: np.ndarray, xs: np.ndarray, y
             if not (z > 0.0) or not np.isfinite(z):
                 continue
             if _point_hits(xs[u] * z - contact[0], ys[v] * z - contact[1], z - contact[2], is_target[v, u], R,
-                           approach_len, we0, we1, we2, extract_len, pr2, shapes):
+                           approach_len, we0, we1, we2, extract_len, pr2, shapes, obstacle_shapes):
                 return v * depth.shape[1] + u
     return -1
 
 
 @numba.njit(cache=True)
 def _points_hit(points: np.ndarray, is_target: np.ndarray, contact: np.ndarray, R: np.ndarray,
-                approach_len: float, up: np.ndarray, extract_len: float, patch_r: float, shapes: np.ndarray) -> bool:
+                approach_len: float, up: np.ndarray, extract_len: float, patch_r: float, shapes: np.ndarray,
+                obstacle_shapes: np.ndarray) -> bool:
     """``_sweep_first_hit`` over a short (K, 3) list of camera-frame points (earlier hits, tried first)."""
     we0 = R[0, 0] * up[0] + R[1, 0] * up[1] + R[2, 0] * up[2]
     we1 = R[0, 1] * up[0] + R[1, 1] * up[1] + R[2, 1] * up[2]
     we2 = R[0, 2] * up[0] + R[1, 2] * up[1] + R[2, 2] * up[2]
     for i in range(points.shape[0]):
         if _point_hits(points[i, 0] - contact[0], points[i, 1] - contact[1], points[i, 2] - contact[2],
-                       is_target[i], R, approach_len, we0, we1, we2, extract_len, patch_r * patch_r, shapes):
+                       is_target[i], R, approach_len, we0, we1, we2, extract_len, patch_r * patch_r, shapes,
+                       obstacle_shapes):
             return True
     return False
 
@@ -550,7 +564,7 @@ def _points_hit(points: np.ndarray, is_target: np.ndarray, contact: np.ndarray, 
 @numba.njit(cache=True)
 def _first_free(depth: np.ndarray, is_target: np.ndarray, xs: np.ndarray, ys: np.ndarray, stride: int,
                 contacts: np.ndarray, Rs: np.ndarray, standoffs: np.ndarray, up: np.ndarray, extract_len: float,
-                patch_r: float, shapes: np.ndarray) -> int:
+                patch_r: float, shapes: np.ndarray, obstacle_shapes: np.ndarray) -> int:
     """Index of the first collision-free grasp of (M, 3) contacts / (M, 3, 3) tool axes / (M,) standoffs, checked
     in the given order (every earlier one collides), or -1. Obstacle points that stopped earlier grasps are tried
     first for each next one (neighbouring candidates usually hit the same obstacle)."""
@@ -562,10 +576,10 @@ def _first_free(depth: np.ndarray, is_target: np.ndarray, xs: np.ndarray, ys: np
         c = contacts[m]
         R = Rs[m]
         if n_cache > 0 and _points_hit(cache[:n_cache], cache_t[:n_cache], c, R, standoffs[m], up, extract_len,
-                                       patch_r, shapes):
+                                       patch_r, shapes, obstacle_shapes):
             continue
         hit = _sweep_first_hit(depth, is_target, xs, ys, stride, c, R, standoffs[m], up, extract_len, patch_r,
-                               shapes)
+                               shapes, obstacle_shapes)
         if hit < 0:
             return m
         v = hit // w
@@ -599,6 +613,16 @@ def _grown_shapes(gripper: GripperModel, grow_m: float) -> np.ndarray:
         shapes[0, 0] -= g
         shapes[-1, 1] += g
         shapes = shapes[shapes[:, 1] > shapes[:, 0]]
+    return np.ascontiguousarray(shapes)
+
+
+def _widened_shapes(gripper: GripperModel, clearance_m: float) -> np.ndarray:
+    """``gripper.shapes()`` with every part's radius and half sizes grown by ``clearance_m`` (metres), its ends
+    where they are: the clearance the sweep keeps to the side, where a surface it passes along can slip between the
+    cloud's samples (``obstacle_clearance_m``)."""
+    shapes = gripper.shapes().copy()
+    shapes[:, 3] += clearance_m
+    shapes[:, 4] += np.where(shapes[:, 2] == 1, clearance_m, 0.0)  # b is unused by cylinders
     return np.ascontiguousarray(shapes)
 
 
@@ -941,6 +965,7 @@ class SuctionGraspPlanner:
         self.params = params
         self._shapes = params.gripper_shapes()
         self._gripper = params.gripper
+        self._obstacle_shapes = _widened_shapes(self._gripper, params.obstacle_clearance_m)
         self._workcell = None
         if params.workcell != 'none':
             from avplug_nodes.core.workcell import workcell_surface_points
@@ -1216,7 +1241,8 @@ class SuctionGraspPlanner:
         xs, ys = self._rays(scene['intrinsics'])
         return int(_first_free(scene['depth'], scene['is_target'], xs, ys, int(p.collision_stride_px),
                                np.ascontiguousarray(contacts_cam, dtype=np.float64), Rs, standoffs, scene['up'],
-                               float(p.extraction_m), float(p.contact_patch_radius_m), self._shapes))
+                               float(p.extraction_m), float(p.contact_patch_radius_m), self._shapes,
+                               self._obstacle_shapes))
 
     def _collision_free(self, contact_cam: np.ndarray, approach_cam: np.ndarray, scene: dict) -> bool:
         """Swept-gripper check of one grasp (camera frame) against the observed depth image (see the docstring)."""
