@@ -124,7 +124,7 @@ def generate_launch_description() -> LaunchDescription:
                                   {'sensing': ParameterValue(LaunchConfiguration('sensing'), value_type=str),
                                    'arm_mode': ParameterValue(LaunchConfiguration('arm'), value_type=str)}],
                       respawn=respawn, respawn_delay=RESPAWN_DELAY_S)
-    # the grasp planner's settings for the realistic sensor (its near limit), else 0 (each one off)
+    # the grasp planner's settings for the realistic sensor (its near limit, its depth noise), else 0 (each one off)
     sensor_grasp = {key: ParameterValue(PythonExpression([f"{value!r} if '", LaunchConfiguration('sensing'),
                                                           "' == 'realistic' else 0"]), value_type=type(value))
                     for key, value in NOISY_SENSOR_GRASP_PARAMS.items()}

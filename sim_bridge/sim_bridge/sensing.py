@@ -58,7 +58,8 @@ from scipy.special import ndtri
 
 from avplug_msgs_py.camera_model import CameraIntrinsics
 from avplug_msgs_py.sensor_spec import (CARMINE_FAR_M, CARMINE_NEAR_M, GRAZING_DROPOUT_DEG, PRIMESENSE_BASELINE_M,
-                                        PRIMESENSE_PROJECTOR_SIDE)
+                                        PRIMESENSE_PROJECTOR_SIDE, NGUYEN_AXIAL_BASE_M, NGUYEN_AXIAL_QUAD_M_PER_M2,
+                                        NGUYEN_AXIAL_Z0_M)
 
 SENSING_MODES = ('ideal', 'realistic')
 # SceneConfig.seed -> the scene's lighting through its own stream, numpy.random.default_rng([seed, LIGHTING_STREAM]):
@@ -130,9 +131,9 @@ class SensingParams:
     baseline_m: float = PRIMESENSE_BASELINE_M
     projector_side: int = PRIMESENSE_PROJECTOR_SIDE
     disparity_subpixel: int = 8
-    axial_base_m: float = 0.0012
-    axial_quad_m_per_m2: float = 0.0019
-    axial_z0_m: float = 0.4
+    axial_base_m: float = NGUYEN_AXIAL_BASE_M
+    axial_quad_m_per_m2: float = NGUYEN_AXIAL_QUAD_M_PER_M2
+    axial_z0_m: float = NGUYEN_AXIAL_Z0_M
     axial_angle_m_sqrt_m: float = 0.0001
     axial_angle_onset_deg: float = 60.0
     lateral_base_px: float = 0.8

@@ -376,3 +376,35 @@ def test_perception_grasp_depth_smoothing_never_mixes_in_background_or_holes(box
     assert out[valid].max() <= depth[valid].max() + 1e-6 and out[valid].min() >= depth[valid].min() - 1e-6
     with pytest.raises(ValueError, match='depth_smoothing_px'):
         SuctionGraspParams(depth_smoothing_px=-1)
+
+
+def test_perception_grasp_discounts_the_sensors_axial_noise_from_the_ring_residual(box_frame):
+    """White axial noise of the sensor model's size (sigma(0.4 m) = 1.2 mm, Nguyen et al. 2012) makes a flat face's
+    ring residual ~1.1 mm, below q = 0.75 by itself. Told its sensor's noise (``depth_noise_*``), the planner finds
+    the face again and approaches straight into it. On exact depth the
+    discount only raises q, and no ring that was far from planar (q <= 0.5: across the box's edges) passes with it."""
+    from avplug_msgs_py.sensor_spec import (NGUYEN_AXIAL_BASE_M, NGUYEN_AXIAL_QUAD_M_PER_M2, NGUYEN_AXIAL_Z0_M,
+                                            axial_noise_sigma_m)
+    from sim_bridge.sensing import SensingParams
+
+    assert axial_noise_sigma_m(0.5) == pytest.approx(0.0012 + 0.0019 * 0.01)
+    sim = SensingParams()  # the simulator's noise model and the planner's discount read the same constants
+    assert (sim.axial_base_m, sim.axial_quad_m_per_m2, sim.axial_z0_m) == (
+        NGUYEN_AXIAL_BASE_M, NGUYEN_AXIAL_QUAD_M_PER_M2, NGUYEN_AXIAL_Z0_M)
+    discount = dict(depth_noise_base_m=NGUYEN_AXIAL_BASE_M, depth_noise_quad_m_per_m2=NGUYEN_AXIAL_QUAD_M_PER_M2,
+                    depth_noise_z0_m=NGUYEN_AXIAL_Z0_M)
+    noisy = _noisy(box_frame, float(axial_noise_sigma_m(0.42)))
+    passed = lambda c: int(np.isin(c.code, [CANDIDATE_CODES.index(k) for k in ('chosen', 'outranked')]).sum())
+    raw, raw_cands = _plan(noisy)
+    told, cands = _plan(noisy, SuctionGraspParams(**discount))
+    assert told.status == 'ok' and told.best.quality >= 0.75
+    assert _angle_deg(told.best.approach_world, [0.0, 0.0, -1.0]) < 5.0
+    assert passed(cands) > 3 * max(passed(raw_cands), 1)  # measured: 250 against 57 of 1,000
+    exact, exact_cands = _plan(box_frame)
+    exact_told, told_cands = _plan(box_frame, SuctionGraspParams(**discount))  # same candidates: same normals
+    q0, q1 = exact_cands.quality, told_cands.quality
+    both = np.isfinite(q0) & np.isfinite(q1)
+    assert both.sum() > 100 and np.all(q1[both] >= q0[both] - 1e-12)
+    far_from_planar = both & (q0 <= 0.5)
+    assert far_from_planar.sum() > 10 and np.all(q1[far_from_planar] < 0.75)
+    assert exact.status == exact_told.status == 'ok'

@@ -55,7 +55,7 @@ import numba
 import numpy as np
 
 from avplug_msgs_py.camera_model import CameraIntrinsics
-from avplug_msgs_py.sensor_spec import PRIMESENSE_BASELINE_M, PRIMESENSE_PROJECTOR_SIDE
+from avplug_msgs_py.sensor_spec import PRIMESENSE_BASELINE_M, PRIMESENSE_PROJECTOR_SIDE, axial_noise_sigma_m
 from avplug_nodes.core.params import check_fields, param
 from avplug_nodes.core.types import GraspPlanResult, RGBDFrame, SuctionGrasp
 
@@ -267,6 +267,14 @@ class SuctionGraspParams:
     planarity_scale_m: float = param(0.004, 'q = 1 - rms / scale (m)', low=0.0, low_open=True)
     normal_radius_m: float = param(0.004, 'half-baseline of the central differences of the normals (m)', low=0.0,
                                    low_open=True)
+    depth_noise_base_m: float = param(0.0, "the depth sensor's axial noise at depth_noise_z0_m (m; sigma(z) = base "
+                                           "+ quad * (z - z0)^2, Nguyen et al. 2012: 1.2 mm for a Kinect-class "
+                                           "sensor): the ring's plane-fit residual is the surface's own deviation "
+                                           "plus this noise, which q discounts; 0 = exact depth", low=0.0)
+    depth_noise_quad_m_per_m2: float = param(0.0, "the quadratic term of that axial noise (m/m^2; Nguyen et al. "
+                                                  "2012: 1.9 mm/m^2)", low=0.0)
+    depth_noise_z0_m: float = param(0.4, 'the depth where that noise is smallest (m; Nguyen et al. 2012: 0.4 m)',
+                                    low=0.0)
     depth_smoothing_px: int = param(0, "half-width of the box mean the target's depth is smoothed with before the "
                                        'normals and the ring fit (px; over valid target pixels only); 0 = off (exact '
                                        'depth); for a noisy depth sensor', low=0, high=10)
@@ -1090,7 +1098,14 @@ class SuctionGraspPlanner:
             evals, evecs = np.linalg.eigh(cov)  # ascending: column 0 is the plane normal
             axis = evecs[:, :, 0]
             axis *= np.where(axis[:, 2] < 0, -1.0, 1.0)[:, None]
-            rms = np.sqrt(np.maximum(evals[:, 0], 0.0))
+            residual_var = np.maximum(evals[:, 0], 0.0)
+            if p.depth_noise_base_m > 0.0 or p.depth_noise_quad_m_per_m2 > 0.0:
+                # a least-squares plane through R noisy points keeps (R - 3) / R of the noise variance sigma^2 in
+                # its mean squared residual: what is left beyond that is the surface's own deviation
+                sigma = axial_noise_sigma_m(S[:, :, 2].mean(axis=1), p.depth_noise_base_m,
+                                            p.depth_noise_quad_m_per_m2, p.depth_noise_z0_m)
+                residual_var = np.maximum(residual_var - (p.ring_points - 3) / p.ring_points * sigma ** 2, 0.0)
+            rms = np.sqrt(residual_var)
             approach_cam[live] = axis
             quality[live] = np.clip(1.0 - rms / p.planarity_scale_m, 0.0, 1.0)
             bad_axis = _angle_deg(axis[:, 2]) > p.max_normal_angle_deg
