@@ -6,8 +6,10 @@ one-sided Wilcoxon p-value that AVPLUG *with* the gain needs fewer steps (report
 
     .venv/bin/python scripts/combine_gain_tables.py --gain-on DIR --gain-off DIR [--out table.md] [--compact]
 
-``--compact``: one row per (target, scene, tier): AVPLUG's median steps with / without the gain, each baseline's
-median steps with its p-value against AVPLUG with the gain, extraction success and median travel with / without.
+``--compact``: one row per (target, scene, tier): AVPLUG's median steps with / without the gain (p: the gain takes
+fewer), each baseline's median steps with its p-value against AVPLUG with the gain, extraction success and median
+travel with / without, and "travels more": the paired one-sided Wilcoxon p-value that the gain travels farther (the
+rollouts where both found a grasp; issue 14's "travel no worse": a small p would say the gain costs travel).
 """
 from __future__ import annotations
 
@@ -15,8 +17,9 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import Optional
 
-from sim_bridge.bench.report_table import format_table, summarize, target_label
+from sim_bridge.bench.report_table import format_table, summarize, target_label, target_of, wilcoxon_less
 
 
 def _f(v, d=1):
@@ -27,13 +30,32 @@ def _p(v):
     return '—' if v is None else ('<0.001' if v < 0.001 else f'{v:.3f}')
 
 
-def compact_table(rows: list[dict]) -> str:
-    """One line per (target, scene, tier) from ``summarize`` rows (module docstring)."""
+def travel_more_p(records: list[dict]) -> dict:
+    """(target, scene, tier) -> paired one-sided Wilcoxon p that AVPLUG with the gain travels farther than without it
+    (pairs: the same rollout index, both with a found grasp and a travel)."""
+    runs: dict = {}
+    for r in records:
+        if r['policy'] in ('avplug', 'avplug_no_gain') and r.get('grasp_found') and r.get('distance_m') is not None:
+            runs.setdefault((target_of(r), r['scene'], int(r['tier'])), {}).setdefault(r['policy'], {})[
+                int(r.get('index', 0))] = float(r['distance_m'])
+    out = {}
+    for key, pol in runs.items():
+        on, off = pol.get('avplug', {}), pol.get('avplug_no_gain', {})
+        common = sorted(set(on) & set(off))
+        out[key] = wilcoxon_less([off[i] for i in common], [on[i] for i in common]) if common else None
+    return out
+
+
+def compact_table(rows: list[dict], travel_p: Optional[dict] = None) -> str:
+    """One line per (target, scene, tier) from ``summarize`` rows (module docstring); ``travel_p``: from
+    ``travel_more_p``."""
+    travel_p = travel_p or {}
     by = {}
     for r in rows:
         by.setdefault((r['target'], r['scene'], r['tier']), {})[r['policy']] = r
-    out = ['| Target | Scene | Tier | AVPLUG steps: gain / off | GridSearch (p) | Random (p) | NBV (p) | '
-           'extracted: gain / off | travel [m]: gain / off |', '|---|---|---|---:|---:|---:|---:|---:|---:|']
+    out = ['| Target | Scene | Tier | AVPLUG steps: gain / off (p) | GridSearch (p) | Random (p) | NBV (p) | '
+           'extracted: gain / off | travel [m]: gain / off | travels more (p) |',
+           '|---|---|---|---:|---:|---:|---:|---:|---:|---:|']
     for (target, scene, tier), pol in by.items():
         on, off = pol.get('avplug'), pol.get('avplug_no_gain')
 
@@ -44,10 +66,11 @@ def compact_table(rows: list[dict]) -> str:
         def both(key, fmt):
             return ' / '.join(fmt(r[key]) if r is not None else '—' for r in (on, off))
 
+        gain_p = '' if off is None else f" ({_p(off['p_vs_avplug'])})"
         out.append(f"| {target_label(target)} | {scene.capitalize()} | {tier} | "
-                   f"{both('steps_median', _f)} | {base('gridsearch')} | {base('random')} | {base('nbv')} | "
+                   f"{both('steps_median', _f)}{gain_p} | {base('gridsearch')} | {base('random')} | {base('nbv')} | "
                    f"{both('success_rate', lambda v: f'{100 * v:.0f} %')} | "
-                   f"{both('distance_median_m', lambda v: _f(v, 2))} |")
+                   f"{both('distance_median_m', lambda v: _f(v, 2))} | {_p(travel_p.get((target, scene, tier)))} |")
     return '\n'.join(out)
 
 
@@ -70,7 +93,7 @@ def main(argv=None) -> int:
     on = load(args.gain_on)
     off = [{**r, 'policy': 'avplug_no_gain'} for r in load(args.gain_off) if r['policy'] == 'avplug']
     rows = summarize(on + off)
-    text = compact_table(rows) if args.compact else format_table(rows)
+    text = compact_table(rows, travel_more_p(on + off)) if args.compact else format_table(rows)
     if args.out:
         args.out.write_text(text + '\n')
     print(text)

@@ -217,5 +217,12 @@ def test_bench_gain_off_records_tabulate_beside_the_gain(tmp_path, capsys):
     assert combine.main(['--gain-on', str(tmp_path / 'on'), '--gain-off', str(tmp_path / 'off'), '--compact']) == 0
     compact = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith('| A19 bulb | Tabletop | 1 |')]
     on, off = rows['avplug'], rows['avplug_no_gain']
-    assert len(compact) == 1 and f"| {on['steps_median']:.1f} / {off['steps_median']:.1f} |" in compact[0]
+    assert len(compact) == 1 and f"| {on['steps_median']:.1f} / {off['steps_median']:.1f} (" in compact[0]
+    assert compact[0].endswith('| 1.000 |')  # the same travel in every pair: no sign that the gain travels more
+    # a gain-off run that travels 1 m less in every scene: the gain travels more, with a small p
+    gain_on = [r for r in recs if r['policy'] == 'avplug']
+    nearer = [{**r, 'policy': 'avplug_no_gain', 'distance_m': r['distance_m'] - 1.0} for r in gain_on]
+    combined = gain_on + nearer
+    p_more = combine.travel_more_p(combined)[('a19_bulb', 'tabletop', 1)]
+    assert p_more is not None and p_more < 0.01
     assert combine.main(['--gain-on', str(tmp_path / 'missing'), '--gain-off', str(tmp_path / 'off')]) == 2
