@@ -66,3 +66,36 @@ def test_workcell_first_hit_distance_matches_ray_casting_on_the_boxes_meshes():
     inside = first_hit_distance_m('tabletop', np.array([0.0, 0.0, -0.01]), np.array([[0.0, 0.0, 1.0]]))
     assert inside[0] == 0.0
     assert np.isinf(first_hit_distance_m('none', np.zeros(3), np.array([[0.0, 0.0, -1.0]]))).all()
+
+
+def test_workcell_samples_grown_by_half_their_diagonal_miss_no_touch_of_the_face():
+    """The planner tests the gripper's sweeps against a workcell face's samples, WORKCELL_SPACING_M apart, with the
+    sweep grown by WORKCELL_GROW_M (half the grid's diagonal): every sweep that touches the face (sampled 0.5 mm
+    apart here) touches a grown sample, while the ungrown samples miss some of those touches (a rim grazing the
+    face between them: the failure that a lift under the counter's cabinet showed)."""
+    from avplug_nodes.core.sphere import look_at_pose
+    from avplug_nodes.core.suction_grasp import (DEFAULT_GRIPPER, WORKCELL_GROW_M, WORKCELL_SPACING_M, PointBlocks)
+
+    def plate(spacing_m: float) -> np.ndarray:  # a 0.3 x 0.3 m face at z = 0.4 m (a cabinet's underside)
+        g = np.arange(-0.15, 0.15 + 1e-9, spacing_m)
+        u, v = np.meshgrid(g, g)
+        return np.stack([u.ravel(), v.ravel(), np.full(u.size, 0.4)], axis=1)
+
+    dense = PointBlocks.build(plate(0.0005))
+    coarse = PointBlocks.build(plate(WORKCELL_SPACING_M))
+    assert WORKCELL_GROW_M == pytest.approx(WORKCELL_SPACING_M * np.sqrt(0.5))
+    rng = np.random.default_rng(7)
+    touched = missed_raw = missed_grown = 0
+    for _ in range(400):  # tools below the face, lifting up (world +z) towards it, by 0.1-0.3 m
+        contact = np.array([*rng.uniform(-0.08, 0.08, 2), rng.uniform(0.02, 0.2)])
+        T = look_at_pose(contact - rng.normal(size=3) * 0.3 * np.array([1, 1, 0.3]) - [0, 0, 0.1], contact)
+        T[:3, 3] = contact
+        up_tool = T[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+        length = float(rng.uniform(0.1, 0.3))
+        hit = DEFAULT_GRIPPER.sweep_first_touch(dense, T, up_tool, length) >= 0
+        raw = DEFAULT_GRIPPER.sweep_first_touch(coarse, T, up_tool, length) >= 0
+        grown = DEFAULT_GRIPPER.sweep_first_touch(coarse, T, up_tool, length, grow_m=WORKCELL_GROW_M) >= 0
+        touched += hit
+        missed_raw += hit and not raw
+        missed_grown += hit and not grown
+    assert touched > 50 and missed_raw > 0 and missed_grown == 0

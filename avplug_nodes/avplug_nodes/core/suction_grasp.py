@@ -19,7 +19,10 @@ candidates were rejected. Steps (every step vectorized over all candidates; only
    and tool are aligned, so the tool cannot tilt further).
    **Quality**: e = RMS perpendicular distance of the ring's surface points from the fitted plane (metres);
    ``q = clip(1 - e / planarity_scale_m, 0, 1)``. With the default scale of 4 mm, q >= 0.75 <=> e <= 1 mm and
-   q >= 0.8 <=> e <= 0.8 mm; a flat face gives q ~ 1, a ring across a box edge q ~ 0. Below ``quality_threshold``
+   q >= 0.8 <=> e <= 0.8 mm; a flat face gives q ~ 1, a ring across a box edge q ~ 0. With a noisy sensor
+   (``depth_noise_base_m`` / ``depth_noise_quad_m_per_m2`` > 0: its axial sigma_z(z), ``sensor_spec``) e^2 first loses
+   the (R - 3) / R sigma_z^2 that R noisy ring points leave in a least-squares plane's mean squared residual: what
+   remains is the surface's own deviation. Below ``quality_threshold``
    (0.75 sim / 0.8 physical) -> ``low_quality``.
 4. **Collision** (candidates that pass 1-3, in order of decreasing quality, until the first collision-free one):
    the gripper model is swept (a) along the approach axis from the camera standoff (the tool tip starts
@@ -60,6 +63,11 @@ from avplug_nodes.core.params import check_fields, param
 from avplug_nodes.core.types import GraspPlanResult, RGBDFrame, SuctionGrasp
 
 WORLD_UP = np.array([0.0, 0.0, 1.0])
+# the known workcell's faces are sampled on a grid this fine (m); the sweep tested against the samples is grown by
+# half the grid's diagonal, so no part of the gripper can slip between the samples of a face it touches (measured: a
+# flange rim grazing the counter's cabinet between 5 mm samples during a lift)
+WORKCELL_SPACING_M = 0.005
+WORKCELL_GROW_M = WORKCELL_SPACING_M * np.sqrt(0.5)
 
 # rejection reasons, in the order the pipeline applies them (GraspPlanResult.rejections keys)
 MAP_REJECTIONS = ('approach_blocked_workcell', 'approach_blocked_occupied', 'approach_blocked_unknown',
@@ -818,7 +826,8 @@ class MapSweeps:
 
     * **Workcell** faces (``core.workcell``: the counter, its back wall, the wall cabinet) block when they lie in
       the gripper's sweep, outside the contact patch: the robot knows its fixed surroundings, even the cabinet's
-      underside that no camera view below it ever shows.
+      underside that no camera view below it ever shows. The faces are points ``WORKCELL_SPACING_M`` apart, tested
+      against the sweep grown by ``workcell_grow_m`` (half that grid's diagonal), so none slips between them.
     * **Occupied** voxels block when their centre lies in the sweep of the gripper shrunk by ``voxel_shrink_m``
       (``map_margin_m`` + half a voxel edge: the voxel's surface may lie anywhere in its cube, and the current cloud
       is checked exactly anyway); during the lift, voxels holding observed target points do not count (the target
@@ -855,6 +864,7 @@ class MapSweeps:
     patch_radius_m: float
     exclude_radius_m: float
     voxel_shrink_m: float
+    workcell_grow_m: float = 0.0
 
     @staticmethod
     def build(occupancy, gripper: GripperModel, contacts_world: np.ndarray, Rs_world: np.ndarray,
@@ -883,7 +893,7 @@ class MapSweeps:
                          workcell if workcell is not None else empty, occupied, occupied_lift, unknown, no_return,
                          (n_cam, float(n_cam @ cam)), float(p.contact_patch_radius_m),
                          float(p.contact_patch_radius_m) + 0.5 * np.sqrt(3.0) * res,
-                         float(p.map_margin_m) + 0.5 * res)
+                         float(p.map_margin_m) + 0.5 * res, WORKCELL_GROW_M)
 
     def _pose(self, j: int) -> np.ndarray:
         T = np.eye(4)
@@ -895,16 +905,16 @@ class MapSweeps:
         the reasons are ``MAP_REJECTIONS``, tested in that order."""
         T = self._pose(j)
         c = self.contacts_world[j]
-        checks = (('approach_blocked_workcell', self.workcell, (0.0, 0.0, -1.0), self.standoffs[j], 0.0, None,
-                   'approach'),
+        checks = (('approach_blocked_workcell', self.workcell, (0.0, 0.0, -1.0), self.standoffs[j],
+                   self.workcell_grow_m, None, 'approach'),
                   ('approach_blocked_occupied', self.occupied, (0.0, 0.0, -1.0), self.standoffs[j],
                    -self.voxel_shrink_m, None, 'approach'),
                   ('approach_blocked_unknown', self.unknown, (0.0, 0.0, -1.0), self.standoffs[j],
                    -self.voxel_shrink_m, self.camera_halfspace, 'approach'),
                   ('approach_blocked_no_return', self.no_return, (0.0, 0.0, -1.0), self.standoffs[j], 0.0, None,
                    'approach'),
-                  ('lift_blocked_workcell', self.workcell, self.lift_dirs_tool[j], self.extraction_m, 0.0, None,
-                   'lift'),
+                  ('lift_blocked_workcell', self.workcell, self.lift_dirs_tool[j], self.extraction_m,
+                   self.workcell_grow_m, None, 'lift'),
                   ('lift_blocked_occupied', self.occupied_lift, self.lift_dirs_tool[j], self.extraction_m,
                    -self.voxel_shrink_m, None, 'lift'),
                   ('lift_blocked_unknown', self.unknown, self.lift_dirs_tool[j], self.extraction_m,
@@ -929,7 +939,7 @@ class MapSweeps:
             return np.zeros(0, dtype=bool)
         phase = reason.split('_', 1)[0]
         exact = reason.endswith(('workcell', 'no_return'))  # surface points, not voxel centres
-        grow = 0.0 if exact else -self.voxel_shrink_m
+        grow = (self.workcell_grow_m if reason.endswith('workcell') else 0.0) if exact else -self.voxel_shrink_m
         patch = self.patch_radius_m if exact else self.exclude_radius_m
         shapes = _grown_shapes(self.gripper, grow)
         if phase == 'approach':
@@ -978,7 +988,8 @@ class SuctionGraspPlanner:
         if params.workcell != 'none':
             from avplug_nodes.core.workcell import workcell_surface_points
 
-            self._workcell = PointBlocks.build(workcell_surface_points(params.workcell), block_m=0.04)
+            self._workcell = PointBlocks.build(workcell_surface_points(params.workcell, WORKCELL_SPACING_M),
+                                               block_m=0.04)
 
     # -- public API ---------------------------------------------------------------------------------------------
     def plan(self, depth_m: np.ndarray, mask: np.ndarray, intrinsics: CameraIntrinsics, T_world_camera: np.ndarray,
