@@ -35,7 +35,8 @@ candidates were rejected. Steps (every step vectorized over all candidates; only
    every point but the target's own, each part's radius and half sizes are widened by ``obstacle_clearance_m``
    (3 mm; the ends stay): the cloud is tested at every ``collision_stride_px``-th pixel, and an exact sweep that
    passes along a seen occluder slips between its samples (measured: the camera body's corners brushing spray
-   bottles and bulbs 0.3-1.6 mm from a seen point; README, issue 12). Checked and colliding -> ``collision``; feasible but never checked because a better one was free -> ``outranked``.
+   bottles and bulbs 0.3-1.6 mm from a seen point; README, issue 12). Checked and colliding -> ``collision``;
+   feasible but never checked because a better one was free -> ``outranked``.
    Ranking: quality (rounded to 1e-3), then distance to the centroid of the visible target points (Dex-Net 3.0's
    planarity-centroid baseline: among planar patches, prefer central ones).
 
