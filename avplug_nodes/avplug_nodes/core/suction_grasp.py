@@ -613,15 +613,16 @@ def _first_free(depth: np.ndarray, is_target: np.ndarray, xs: np.ndarray, ys: np
 
 
 # ------------------------------------------------------------------------------------------------ map checks
-def _grown_shapes(gripper: GripperModel, grow_m: float) -> np.ndarray:
-    """``gripper.shapes()`` grown by ``grow_m`` > 0 (every part's radius, half sizes and both ends: a superset of
-    the gripper's grow_m-neighbourhood) or shrunk by -``grow_m`` (radii, half sizes, the lip and the back end
-    pulled in: inside the gripper)."""
+def _grown_shapes(gripper: GripperModel, grow_m: float, ends: bool = True) -> np.ndarray:
+    """``gripper.shapes()`` grown by ``grow_m`` > 0 (every part's radius, half sizes and, with ``ends``, both ends: a
+    superset of the gripper's grow_m-neighbourhood; without, widened only, as ``obstacle_clearance_m`` keeps it) or
+    shrunk by -``grow_m`` (radii, half sizes, the lip and the back end pulled in: inside the gripper)."""
     shapes = gripper.shapes()
     g = float(grow_m)
     if g > 0.0:
-        shapes[:, 0] -= g
-        shapes[:, 1] += g
+        if ends:
+            shapes[:, 0] -= g
+            shapes[:, 1] += g
         shapes[:, 3] += g
         shapes[:, 4] += np.where(shapes[:, 2] == 1, g, 0.0)  # b is unused by cylinders
     elif g < 0.0:
@@ -630,16 +631,6 @@ def _grown_shapes(gripper: GripperModel, grow_m: float) -> np.ndarray:
         shapes[0, 0] -= g
         shapes[-1, 1] += g
         shapes = shapes[shapes[:, 1] > shapes[:, 0]]
-    return np.ascontiguousarray(shapes)
-
-
-def _widened_shapes(gripper: GripperModel, clearance_m: float) -> np.ndarray:
-    """``gripper.shapes()`` with every part's radius and half sizes grown by ``clearance_m`` (metres), its ends
-    where they are: the clearance the sweep keeps to the side, where a surface it passes along can slip between the
-    cloud's samples (``obstacle_clearance_m``)."""
-    shapes = gripper.shapes().copy()
-    shapes[:, 3] += clearance_m
-    shapes[:, 4] += np.where(shapes[:, 2] == 1, clearance_m, 0.0)  # b is unused by cylinders
     return np.ascontiguousarray(shapes)
 
 
@@ -828,7 +819,7 @@ class MapSweeps:
     * **Workcell** faces (``core.workcell``: the counter, its back wall, the wall cabinet) block when they lie in
       the gripper's sweep, outside the contact patch: the robot knows its fixed surroundings, even the cabinet's
       underside that no camera view below it ever shows. The faces are points ``WORKCELL_SPACING_M`` apart, tested
-      against the sweep grown by ``workcell_grow_m`` (half that grid's diagonal), so none slips between them.
+      against the sweep grown by ``WORKCELL_GROW_M`` (half that grid's diagonal), so none slips between them.
     * **Occupied** voxels block when their centre lies in the sweep of the gripper shrunk by ``voxel_shrink_m``
       (``map_margin_m`` + half a voxel edge: the voxel's surface may lie anywhere in its cube, and the current cloud
       is checked exactly anyway); during the lift, voxels holding observed target points do not count (the target
@@ -865,7 +856,6 @@ class MapSweeps:
     patch_radius_m: float
     exclude_radius_m: float
     voxel_shrink_m: float
-    workcell_grow_m: float = 0.0
 
     @staticmethod
     def build(occupancy, gripper: GripperModel, contacts_world: np.ndarray, Rs_world: np.ndarray,
@@ -894,39 +884,42 @@ class MapSweeps:
                          workcell if workcell is not None else empty, occupied, occupied_lift, unknown, no_return,
                          (n_cam, float(n_cam @ cam)), float(p.contact_patch_radius_m),
                          float(p.contact_patch_radius_m) + 0.5 * np.sqrt(3.0) * res,
-                         float(p.map_margin_m) + 0.5 * res, WORKCELL_GROW_M)
+                         float(p.map_margin_m) + 0.5 * res)
 
     def _pose(self, j: int) -> np.ndarray:
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = self.Rs_world[j], self.contacts_world[j]
         return T
 
+    def _grow_and_patch(self, reason: str) -> tuple[float, float]:
+        """(grow_m, patch radius) of the sweep tested for ``reason``: workcell samples against the sweep grown by
+        ``WORKCELL_GROW_M``, no-return points against the gripper itself (both surface points, outside the contact
+        patch), voxel centres against the gripper shrunk by ``voxel_shrink_m`` outside ``exclude_radius_m``."""
+        if reason.endswith('workcell'):
+            return WORKCELL_GROW_M, self.patch_radius_m
+        if reason.endswith('no_return'):
+            return 0.0, self.patch_radius_m
+        return -self.voxel_shrink_m, self.exclude_radius_m
+
     def first_block(self, j: int) -> Optional[tuple[str, np.ndarray, str]]:
         """(reason, blocking voxel centre, 'approach' | 'lift') for candidate j, or None when its sweeps are free;
         the reasons are ``MAP_REJECTIONS``, tested in that order."""
         T = self._pose(j)
         c = self.contacts_world[j]
-        checks = (('approach_blocked_workcell', self.workcell, (0.0, 0.0, -1.0), self.standoffs[j],
-                   self.workcell_grow_m, None, 'approach'),
-                  ('approach_blocked_occupied', self.occupied, (0.0, 0.0, -1.0), self.standoffs[j],
-                   -self.voxel_shrink_m, None, 'approach'),
-                  ('approach_blocked_unknown', self.unknown, (0.0, 0.0, -1.0), self.standoffs[j],
-                   -self.voxel_shrink_m, self.camera_halfspace, 'approach'),
-                  ('approach_blocked_no_return', self.no_return, (0.0, 0.0, -1.0), self.standoffs[j], 0.0, None,
+        down, up = (0.0, 0.0, -1.0), self.lift_dirs_tool[j]
+        checks = (('approach_blocked_workcell', self.workcell, down, self.standoffs[j], None, 'approach'),
+                  ('approach_blocked_occupied', self.occupied, down, self.standoffs[j], None, 'approach'),
+                  ('approach_blocked_unknown', self.unknown, down, self.standoffs[j], self.camera_halfspace,
                    'approach'),
-                  ('lift_blocked_workcell', self.workcell, self.lift_dirs_tool[j], self.extraction_m,
-                   self.workcell_grow_m, None, 'lift'),
-                  ('lift_blocked_occupied', self.occupied_lift, self.lift_dirs_tool[j], self.extraction_m,
-                   -self.voxel_shrink_m, None, 'lift'),
-                  ('lift_blocked_unknown', self.unknown, self.lift_dirs_tool[j], self.extraction_m,
-                   -self.voxel_shrink_m, None, 'lift'),
-                  ('lift_blocked_no_return', self.no_return, self.lift_dirs_tool[j], self.extraction_m, 0.0, None,
-                   'lift'))
-        for reason, blocks, direction, length, grow, keep, phase in checks:
+                  ('approach_blocked_no_return', self.no_return, down, self.standoffs[j], None, 'approach'),
+                  ('lift_blocked_workcell', self.workcell, up, self.extraction_m, None, 'lift'),
+                  ('lift_blocked_occupied', self.occupied_lift, up, self.extraction_m, None, 'lift'),
+                  ('lift_blocked_unknown', self.unknown, up, self.extraction_m, None, 'lift'),
+                  ('lift_blocked_no_return', self.no_return, up, self.extraction_m, None, 'lift'))
+        for reason, blocks, direction, length, keep, phase in checks:
             if len(blocks.points) == 0 or length <= 0.0:
                 continue
-            exact = blocks is self.workcell or blocks is self.no_return  # surface points, not voxel centres
-            patch = self.patch_radius_m if exact else self.exclude_radius_m
+            grow, patch = self._grow_and_patch(reason)
             hit = self.gripper.sweep_first_touch(blocks, T, direction, float(length), c, patch, grow, keep)
             if hit >= 0:
                 return reason, blocks.points[hit].copy(), phase
@@ -939,9 +932,7 @@ class MapSweeps:
         if idx.size == 0:
             return np.zeros(0, dtype=bool)
         phase = reason.split('_', 1)[0]
-        exact = reason.endswith(('workcell', 'no_return'))  # surface points, not voxel centres
-        grow = (self.workcell_grow_m if reason.endswith('workcell') else 0.0) if exact else -self.voxel_shrink_m
-        patch = self.patch_radius_m if exact else self.exclude_radius_m
+        grow, patch = self._grow_and_patch(reason)
         shapes = _grown_shapes(self.gripper, grow)
         if phase == 'approach':
             dirs = np.tile(np.array([0.0, 0.0, -1.0]), (idx.size, 1))
@@ -984,7 +975,7 @@ class SuctionGraspPlanner:
         self.params = params
         self._shapes = params.gripper_shapes()
         self._gripper = params.gripper
-        self._obstacle_shapes = _widened_shapes(self._gripper, params.obstacle_clearance_m)
+        self._obstacle_shapes = _grown_shapes(self._gripper, params.obstacle_clearance_m, ends=False)
         self._workcell = None
         if params.workcell != 'none':
             from avplug_nodes.core.workcell import workcell_surface_points
