@@ -305,3 +305,45 @@ def test_grasp_a_surface_too_close_to_return_blocks_unless_the_map_knows_it_free
     occ, states = _free_map()
     free = OccupancyMap.from_states(states, occ.origin_m, occ.resolution_m)
     assert _plan(blind, free, sensor_near_m=0.35)[0].status == 'ok'
+
+
+def test_grasp_a_map_coarser_than_the_clear_limit_does_not_clear_blind_space(frame):
+    """A free voxel only says some ray crossed its cube: a 3 cm map (the seed's resolution when the target is seen)
+    does not clear the rays of a no-return blob, a 1 cm map does, and the limit is the user's to set."""
+    mask = frame.target_mask_gt
+    vs, us = np.nonzero(mask)
+    holes = np.ones(mask.shape, dtype=bool)
+    holes[vs.min() - 30:vs.max() + 31, us.min() - 30:us.max() + 31] = False
+    blind = _with_holes(frame, holes)
+    fine, fine_states = _free_map(0.01)
+    coarse, coarse_states = _free_map(0.03)
+    fine_free = OccupancyMap.from_states(fine_states, fine.origin_m, fine.resolution_m)
+    coarse_free = OccupancyMap.from_states(coarse_states, coarse.origin_m, coarse.resolution_m)
+    assert _plan(blind, fine_free, sensor_near_m=0.35)[0].status == 'ok'
+    r, _ = _plan(blind, coarse_free, sensor_near_m=0.35)
+    assert r.status == 'no_grasp' and r.rejections.get('approach_blocked_no_return', 0) > 0, r.rejections
+    assert _plan(blind, coarse_free, sensor_near_m=0.35, no_return_map_clear_res_m=0.03)[0].status == 'ok'
+
+
+def test_grasp_occupied_voxels_in_the_blind_zone_block_without_the_half_voxel_shrink(frame):
+    """A 3 cm slab of occupied voxels 0.185 m below the camera (mapped from an earlier view, outside the current
+    cloud) with a one-voxel hole over the box: the gripper shrunk by half a voxel (and the 5 mm margin) passes
+    through the hole, but nearer than the sensor's near limit nothing in the frame checks that space, so there a
+    voxel blocks once its centre lies in the gripper shrunk by the margin alone (the camera body's 50 mm half
+    width then reaches the hole's rim). The same slab beyond the near limit keeps the coarser test."""
+    occ, states = _free_map(0.03)
+    k = _index(occ, (0.0, 0.0, 0.265))[2]
+    hole = _index(occ, (-0.005, -0.005, 0.265))
+    states[:, :, k] = OCCUPIED
+    states[hole] = FREE
+    slab = OccupancyMap.from_states(states, occ.origin_m, occ.resolution_m)
+    seen, _ = _plan(frame, slab)
+    assert seen.status == 'ok', seen.rejections
+    assert np.linalg.norm(seen.best.contact_world[:2] - (-0.005, -0.005)) < 0.02  # through the hole
+    near, cands = _plan(frame, slab, sensor_near_m=0.35)
+    assert near.status == 'no_grasp' and near.rejections.get('approach_blocked_occupied', 0) > 0, near.rejections
+    assert 'approach_blocked_no_return' not in near.rejections  # the frame has no holes: the voxels stopped it
+    assert _plan(frame, sensor_near_m=0.35)[0].status == 'ok'
+    assert 'chosen' not in {CANDIDATE_CODES[c] for c in cands.code}
+    beyond, _ = _plan(frame, slab, sensor_near_m=0.14)  # the slab lies farther than 0.14 m + half a voxel diagonal
+    assert beyond.status == 'ok' and np.allclose(beyond.best.contact_world, seen.best.contact_world)

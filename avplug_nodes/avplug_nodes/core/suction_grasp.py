@@ -339,6 +339,10 @@ class SuctionGraspParams:
                                       low=0.0, high=90.0)
     no_return_step_m: float = param(0.01, 'sensor_near_m: depth step of the obstacle points along those rays (m)',
                                     low=0.0, low_open=True)
+    no_return_map_clear_res_m: float = param(0.01, "sensor_near_m with a map: the coarsest map whose free voxels "
+                                                   "clear those rays (m): a free voxel only says that some ray "
+                                                   "crossed its cube, and rays 1-3 cm beside a near surface that "
+                                                   "returned nothing free the 3 cm voxels it stands in", low=0.0)
     no_return_needs_workcell: bool = param(True, "sensor_near_m with a known workcell: only the rays of no-return "
                                                  "blobs that would meet one of its faces count (the others point "
                                                  "where nothing known is in range to return); false: every blob "
@@ -777,9 +781,13 @@ def no_return_points(depth_m: np.ndarray, intrinsics: CameraIntrinsics, near_m: 
 
 
 def _map_obstacle_blocks(occupancy, gripper: GripperModel, contacts_world: np.ndarray, camera_m: np.ndarray,
-                         p: 'SuctionGraspParams', target_points_world: np.ndarray):
-    """(occupied, occupied without the target's voxels, unknown obstacles, resolution) of the map, as voxel-centre
-    ``PointBlocks``, within reach of these grasps (``MapSweeps``)."""
+                         p: 'SuctionGraspParams', target_points_world: np.ndarray,
+                         blind_zone: Optional[tuple] = None):
+    """(occupied, occupied without the target's voxels, unknown obstacles, resolution, occupied in the blind zone,
+    the same without the target's voxels) of the map, as voxel-centre ``PointBlocks``, within reach of these grasps
+    (``MapSweeps``). ``blind_zone`` (the camera's optical axis n, n . camera and the depth limit, metres): occupied
+    voxels whose centre lies nearer than the limit along n go to the last two sets instead of the first two (all
+    of them with None)."""
     from avplug_nodes.core.occupancy_map import OCCUPIED, UNKNOWN
 
     res = float(occupancy.resolution_m)
@@ -801,14 +809,24 @@ def _map_obstacle_blocks(occupancy, gripper: GripperModel, contacts_world: np.nd
         ti = np.floor((tp - sub_corner) / res).astype(int)
         ti = ti[np.all((ti >= 0) & (ti < np.array(sub.shape)), axis=1)]
         occupied_lift[ti[:, 0], ti[:, 1], ti[:, 2]] = False
+    blind = np.zeros_like(occupied)
+    if blind_zone is not None:
+        n_cam, n_dot_cam, depth_limit_m = blind_zone
+        axes = [sub_corner[a] + (np.arange(sub.shape[a]) + 0.5) * res for a in range(3)]
+        depth = (n_cam[0] * axes[0][:, None, None] + n_cam[1] * axes[1][None, :, None]
+                 + n_cam[2] * axes[2][None, None, :]) - n_dot_cam
+        blind = depth < depth_limit_m
     if p.map_unknown == 'none':
         unknown = np.zeros_like(occupied)
     elif p.map_unknown == 'all':
         unknown = sub == UNKNOWN
     else:
         unknown = (sub == UNKNOWN) & _dilate(occupied, k)
-    return (PointBlocks.from_voxels(occupied, sub_corner, res), PointBlocks.from_voxels(occupied_lift, sub_corner, res),
-            PointBlocks.from_voxels(unknown, sub_corner, res), res)
+    return (PointBlocks.from_voxels(occupied & ~blind, sub_corner, res),
+            PointBlocks.from_voxels(occupied_lift & ~blind, sub_corner, res),
+            PointBlocks.from_voxels(unknown, sub_corner, res), res,
+            PointBlocks.from_voxels(occupied & blind, sub_corner, res),
+            PointBlocks.from_voxels(occupied_lift & blind, sub_corner, res))
 
 
 @dataclass
@@ -823,14 +841,19 @@ class MapSweeps:
     * **Occupied** voxels block when their centre lies in the sweep of the gripper shrunk by ``voxel_shrink_m``
       (``map_margin_m`` + half a voxel edge: the voxel's surface may lie anywhere in its cube, and the current cloud
       is checked exactly anyway); during the lift, voxels holding observed target points do not count (the target
-      leaves with the cup).
+      leaves with the cup). In the sensor's **blind zone** (``sensor_near_m`` > 0: voxel centres nearer than the
+      near limit plus half a voxel diagonal along the view's optical axis) the current cloud holds nothing, so
+      there an occupied voxel blocks once its centre lies in the gripper shrunk by ``map_margin_m`` alone
+      (``blind_shrink_m``): in realistic rollouts the flange rim and the camera body's corners met flashlight and
+      spray-bottle tops that an earlier view had mapped, 0.28-0.36 m from the camera, within half a 3 cm voxel of
+      the tool.
     * **Unknown** voxels (``map_unknown``: all of them, those within ``map_unknown_reach_m`` of an occupied voxel,
       i.e. the unseen side of what was seen, such as the back of an occluder, or none) block the same way. During
       the approach, unknown voxels behind the
       camera's image plane do not count: the wrist holding the camera is there.
     * **No return** (``sensor_near_m`` > 0): the points of ``no_return_points`` (rays of large holes in the depth
       image, from the tool's lip out to the sensor's near limit) block like cloud points, outside the contact patch,
-      except where the map (when given) knows the space free.
+      except where the map (when given, and at most ``no_return_map_clear_res_m`` coarse) knows the space free.
     * Voxels within the contact patch radius plus half a voxel diagonal of the contact never count (the patch the
       cup seals on, and the voxels the target's own surface falls in).
     * The approach is swept from where the tool is at the view (camera at the view pose, the lip ``cup_length_m`` +
@@ -856,6 +879,10 @@ class MapSweeps:
     patch_radius_m: float
     exclude_radius_m: float
     voxel_shrink_m: float
+    occupied_blind: PointBlocks
+    occupied_lift_blind: PointBlocks
+    blind_zone: Optional[tuple]  # (optical axis, axis . camera, depth limit) or None: no near limit
+    blind_shrink_m: float
 
     @staticmethod
     def build(occupancy, gripper: GripperModel, contacts_world: np.ndarray, Rs_world: np.ndarray,
@@ -868,11 +895,13 @@ class MapSweeps:
         cam, n_cam = T_wc[:3, 3], T_wc[:3, 2]
         R_t = np.transpose(Rs_world, (0, 2, 1))
         empty = PointBlocks(np.zeros((0, 3)), np.zeros(1, np.int64), np.zeros((0, 3)), 0.0)
-        occupied = occupied_lift = unknown = empty
-        res = 0.0
+        occupied = occupied_lift = unknown = occupied_blind = occupied_lift_blind = empty
+        res = 0.0 if occupancy is None else float(occupancy.resolution_m)
+        blind_zone = ((n_cam, float(n_cam @ cam), float(p.sensor_near_m) + 0.5 * np.sqrt(3.0) * res)
+                      if p.sensor_near_m > 0.0 else None)
         if occupancy is not None:
-            occupied, occupied_lift, unknown, res = _map_obstacle_blocks(
-                occupancy, gripper, contacts_world, cam, p, target_points_world)
+            occupied, occupied_lift, unknown, res, occupied_blind, occupied_lift_blind = _map_obstacle_blocks(
+                occupancy, gripper, contacts_world, cam, p, target_points_world, blind_zone)
         # at the view the camera (the camera body's front face) is at the view pose, so the lip is cup + shaft ahead
         # of it: the approach the robot really sweeps starts there (the cloud check starts at the camera, harmless
         # for points, which are never behind it; for known faces and voxels it would test where the robot is now)
@@ -884,21 +913,32 @@ class MapSweeps:
                          workcell if workcell is not None else empty, occupied, occupied_lift, unknown, no_return,
                          (n_cam, float(n_cam @ cam)), float(p.contact_patch_radius_m),
                          float(p.contact_patch_radius_m) + 0.5 * np.sqrt(3.0) * res,
-                         float(p.map_margin_m) + 0.5 * res)
+                         float(p.map_margin_m) + 0.5 * res, occupied_blind, occupied_lift_blind, blind_zone,
+                         float(p.map_margin_m))
 
     def _pose(self, j: int) -> np.ndarray:
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = self.Rs_world[j], self.contacts_world[j]
         return T
 
-    def _grow_and_patch(self, reason: str) -> tuple[float, float]:
+    def _in_blind_zone(self, point: np.ndarray) -> bool:
+        """Whether a voxel centre (world, metres) lies in the sensor's blind zone (the split of ``build``)."""
+        if self.blind_zone is None:
+            return False
+        n_cam, n_dot_cam, depth_limit_m = self.blind_zone
+        return bool(float(n_cam @ np.asarray(point, dtype=np.float64)) - n_dot_cam < depth_limit_m)
+
+    def _grow_and_patch(self, reason: str, blind: bool = False) -> tuple[float, float]:
         """(grow_m, patch radius) of the sweep tested for ``reason``: workcell samples against the sweep grown by
         ``WORKCELL_GROW_M``, no-return points against the gripper itself (both surface points, outside the contact
-        patch), voxel centres against the gripper shrunk by ``voxel_shrink_m`` outside ``exclude_radius_m``."""
+        patch), voxel centres against the gripper shrunk by ``voxel_shrink_m`` (``blind``, occupied voxels in the
+        blind zone: ``blind_shrink_m``) outside ``exclude_radius_m``."""
         if reason.endswith('workcell'):
             return WORKCELL_GROW_M, self.patch_radius_m
         if reason.endswith('no_return'):
             return 0.0, self.patch_radius_m
+        if blind and reason.endswith('occupied'):
+            return -self.blind_shrink_m, self.exclude_radius_m
         return -self.voxel_shrink_m, self.exclude_radius_m
 
     def first_block(self, j: int) -> Optional[tuple[str, np.ndarray, str]]:
@@ -907,19 +947,22 @@ class MapSweeps:
         T = self._pose(j)
         c = self.contacts_world[j]
         down, up = (0.0, 0.0, -1.0), self.lift_dirs_tool[j]
-        checks = (('approach_blocked_workcell', self.workcell, down, self.standoffs[j], None, 'approach'),
-                  ('approach_blocked_occupied', self.occupied, down, self.standoffs[j], None, 'approach'),
+        checks = (('approach_blocked_workcell', self.workcell, down, self.standoffs[j], None, 'approach', False),
+                  ('approach_blocked_occupied', self.occupied, down, self.standoffs[j], None, 'approach', False),
+                  ('approach_blocked_occupied', self.occupied_blind, down, self.standoffs[j], None, 'approach',
+                   True),
                   ('approach_blocked_unknown', self.unknown, down, self.standoffs[j], self.camera_halfspace,
-                   'approach'),
-                  ('approach_blocked_no_return', self.no_return, down, self.standoffs[j], None, 'approach'),
-                  ('lift_blocked_workcell', self.workcell, up, self.extraction_m, None, 'lift'),
-                  ('lift_blocked_occupied', self.occupied_lift, up, self.extraction_m, None, 'lift'),
-                  ('lift_blocked_unknown', self.unknown, up, self.extraction_m, None, 'lift'),
-                  ('lift_blocked_no_return', self.no_return, up, self.extraction_m, None, 'lift'))
-        for reason, blocks, direction, length, keep, phase in checks:
+                   'approach', False),
+                  ('approach_blocked_no_return', self.no_return, down, self.standoffs[j], None, 'approach', False),
+                  ('lift_blocked_workcell', self.workcell, up, self.extraction_m, None, 'lift', False),
+                  ('lift_blocked_occupied', self.occupied_lift, up, self.extraction_m, None, 'lift', False),
+                  ('lift_blocked_occupied', self.occupied_lift_blind, up, self.extraction_m, None, 'lift', True),
+                  ('lift_blocked_unknown', self.unknown, up, self.extraction_m, None, 'lift', False),
+                  ('lift_blocked_no_return', self.no_return, up, self.extraction_m, None, 'lift', False))
+        for reason, blocks, direction, length, keep, phase, blind in checks:
             if len(blocks.points) == 0 or length <= 0.0:
                 continue
-            grow, patch = self._grow_and_patch(reason)
+            grow, patch = self._grow_and_patch(reason, blind)
             hit = self.gripper.sweep_first_touch(blocks, T, direction, float(length), c, patch, grow, keep)
             if hit >= 0:
                 return reason, blocks.points[hit].copy(), phase
@@ -932,7 +975,7 @@ class MapSweeps:
         if idx.size == 0:
             return np.zeros(0, dtype=bool)
         phase = reason.split('_', 1)[0]
-        grow, patch = self._grow_and_patch(reason)
+        grow, patch = self._grow_and_patch(reason, self._in_blind_zone(point))
         shapes = _grown_shapes(self.gripper, grow)
         if phase == 'approach':
             dirs = np.tile(np.array([0.0, 0.0, -1.0]), (idx.size, 1))
@@ -1147,7 +1190,8 @@ class SuctionGraspPlanner:
                 explain=p.no_return_explain, baseline_m=p.sensor_baseline_m, projector_side=p.sensor_projector_side,
                 edge_px=p.no_return_edge_px, far_m=p.sensor_far_m if p.sensor_far_m > 0.0 else np.inf,
                 grazing_deg=p.sensor_grazing_deg) @ R_wc.T + t_wc
-            if use_map and len(no_return_world):  # space a ray (of this view or an earlier one) crossed is known free
+            # space a ray (of this view or an earlier one) crossed is known free, where the map is fine enough to say
+            if use_map and len(no_return_world) and occupancy.resolution_m <= p.no_return_map_clear_res_m + 1e-12:
                 from avplug_nodes.core.occupancy_map import FREE
 
                 no_return_world = no_return_world[occupancy.states(no_return_world) != FREE]
