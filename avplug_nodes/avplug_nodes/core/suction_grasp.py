@@ -780,6 +780,16 @@ def no_return_points(depth_m: np.ndarray, intrinsics: CameraIntrinsics, near_m: 
                      np.broadcast_to(z, (x.size, z.size))], axis=-1).reshape(-1, 3)
 
 
+def _in_blind_zone(blind_zone: Optional[tuple], points_world: np.ndarray) -> np.ndarray:
+    """(N,) bool: which points (world, metres) lie nearer than the blind zone's depth limit along the view's optical
+    axis (``blind_zone``: the axis n, n . camera and the limit, metres; None: no blind zone, all False)."""
+    pts = np.asarray(points_world, dtype=np.float64).reshape(-1, 3)
+    if blind_zone is None:
+        return np.zeros(len(pts), dtype=bool)
+    n_cam, n_dot_cam, depth_limit_m = blind_zone
+    return pts @ n_cam - n_dot_cam < depth_limit_m
+
+
 def _map_obstacle_blocks(occupancy, gripper: GripperModel, contacts_world: np.ndarray, camera_m: np.ndarray,
                          p: 'SuctionGraspParams', target_points_world: np.ndarray,
                          blind_zone: Optional[tuple] = None):
@@ -810,12 +820,10 @@ def _map_obstacle_blocks(occupancy, gripper: GripperModel, contacts_world: np.nd
         ti = ti[np.all((ti >= 0) & (ti < np.array(sub.shape)), axis=1)]
         occupied_lift[ti[:, 0], ti[:, 1], ti[:, 2]] = False
     blind = np.zeros_like(occupied)
-    if blind_zone is not None:
-        n_cam, n_dot_cam, depth_limit_m = blind_zone
-        axes = [sub_corner[a] + (np.arange(sub.shape[a]) + 0.5) * res for a in range(3)]
-        depth = (n_cam[0] * axes[0][:, None, None] + n_cam[1] * axes[1][None, :, None]
-                 + n_cam[2] * axes[2][None, None, :]) - n_dot_cam
-        blind = depth < depth_limit_m
+    if blind_zone is not None:  # only the occupied voxels are split: their centres, as PointBlocks has them
+        occ_idx = np.argwhere(occupied)
+        near = occ_idx[_in_blind_zone(blind_zone, sub_corner + (occ_idx + 0.5) * res)]
+        blind[near[:, 0], near[:, 1], near[:, 2]] = True
     if p.map_unknown == 'none':
         unknown = np.zeros_like(occupied)
     elif p.map_unknown == 'all':
@@ -921,13 +929,6 @@ class MapSweeps:
         T[:3, :3], T[:3, 3] = self.Rs_world[j], self.contacts_world[j]
         return T
 
-    def _in_blind_zone(self, point: np.ndarray) -> bool:
-        """Whether a voxel centre (world, metres) lies in the sensor's blind zone (the split of ``build``)."""
-        if self.blind_zone is None:
-            return False
-        n_cam, n_dot_cam, depth_limit_m = self.blind_zone
-        return bool(float(n_cam @ np.asarray(point, dtype=np.float64)) - n_dot_cam < depth_limit_m)
-
     def _grow_and_patch(self, reason: str, blind: bool = False) -> tuple[float, float]:
         """(grow_m, patch radius) of the sweep tested for ``reason``: workcell samples against the sweep grown by
         ``WORKCELL_GROW_M``, no-return points against the gripper itself (both surface points, outside the contact
@@ -975,7 +976,7 @@ class MapSweeps:
         if idx.size == 0:
             return np.zeros(0, dtype=bool)
         phase = reason.split('_', 1)[0]
-        grow, patch = self._grow_and_patch(reason, self._in_blind_zone(point))
+        grow, patch = self._grow_and_patch(reason, bool(_in_blind_zone(self.blind_zone, point)[0]))
         shapes = _grown_shapes(self.gripper, grow)
         if phase == 'approach':
             dirs = np.tile(np.array([0.0, 0.0, -1.0]), (idx.size, 1))
