@@ -226,3 +226,41 @@ def test_bench_gain_off_records_tabulate_beside_the_gain(tmp_path, capsys):
     p_more = combine.travel_more_p(combined)[('a19_bulb', 'tabletop', 1)]
     assert p_more is not None and p_more < 0.01
     assert combine.main(['--gain-on', str(tmp_path / 'missing'), '--gain-off', str(tmp_path / 'off')]) == 2
+
+
+def test_gridsearch_vs_difficulty_script_ranks_harder_scenes_against_more_steps(tmp_path, capsys):
+    """scripts/gridsearch_vs_difficulty.py: per configuration the probes' mean lattice fraction, GridSearch's median
+    over found grasps and over all rollouts (no grasp = H + 1), and Spearman's rho between them (a gzip run, a plain
+    run; a configuration without probes is listed but not correlated)."""
+    import gzip
+    import importlib.util
+    import json
+
+    spec = importlib.util.spec_from_file_location('gs_vs_difficulty', Path(__file__).parents[2] / 'scripts'
+                                                  / 'gridsearch_vs_difficulty.py')
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    records, probes = [], []
+    # tier t: the lattice fraction falls and GridSearch's steps grow with t; one rollout of tier 3 finds nothing
+    for tier, fraction, steps in ((1, 0.6, [2, 3, 4]), (2, 0.3, [10, 12, 14]), (3, 0.1, [40, 50, None])):
+        probes.append({'scene': 'tabletop', 'tier': tier, 'graspable_fraction': fraction})
+        for i, s in enumerate(steps):
+            records.append({'scene': 'tabletop', 'tier': tier, 'policy': 'gridsearch', 'index': i,
+                            'grasp_found': s is not None, 'steps': s if s is not None else 212,
+                            'initially_visible': False})
+    records.append({'scene': 'counter', 'tier': 1, 'policy': 'gridsearch', 'index': 0, 'grasp_found': True,
+                    'steps': 7, 'initially_visible': True})  # no probe: in the table, not in rho
+    (tmp_path / 'a').mkdir()
+    (tmp_path / 'b').mkdir()
+    with gzip.open(tmp_path / 'a' / 'results.json.gz', 'wt') as fh:
+        json.dump({'rollouts': records[:6], 'probes': probes[:2]}, fh)
+    (tmp_path / 'b' / 'results.json').write_text(json.dumps({'rollouts': records[6:], 'probes': probes[2:]}))
+    table = {(r['scene'], r['tier']): r for r in script.rows(records, probes, 212)}
+    assert table[('tabletop', 3)]['found_median'] == 45.0 and table[('tabletop', 3)]['all_median'] == 50.0
+    assert table[('tabletop', 1)]['all_median'] == 3.0 and table[('counter', 1)]['lattice_graspable'] is None
+    assert script.main([str(tmp_path / 'a'), str(tmp_path / 'b'), '--out', str(tmp_path / 't.md')]) == 0
+    out = capsys.readouterr().out
+    assert 'rho = -1.00' in out and 'n = 3' in out and '| Tabletop | 3 | 10 % | 3 | 45.0 | 50.0 |' in out
+    assert (tmp_path / 't.md').read_text() == out
+    assert script.main([str(tmp_path / 'missing')]) == 2
+    assert 'no results.json' in capsys.readouterr().err
