@@ -175,17 +175,21 @@ class InProcessEpisodeIO:
         if not self._planner_reset:  # the episode's initial view
             self.view_planner.reset(view)
             self._planner_reset = True
-        points = depth_to_world_points(frame.depth_m, frame.intrinsics, frame.T_world_camera)
-        origin = np.array(frame.T_world_camera[:3, 3])
         if self._keeps_map:  # only AVPLUG / NBV and the map-aware planarity planner read it
+            points = depth_to_world_points(frame.depth_m, frame.intrinsics, frame.T_world_camera)
+            origin = np.array(frame.T_world_camera[:3, 3])
             self.occ_map.insert_scan(points, origin)
             self._scans.append((points, origin))
+            scan_points = len(points)
+        else:  # GridSearch and Random: no deprojection (a third of their step), only the count the record keeps
+            with np.errstate(invalid='ignore'):
+                scan_points = int(np.count_nonzero(np.isfinite(frame.depth_m) & (frame.depth_m > 0)))
         self.target_points_world = (target_points_world(mask, frame.depth_m, frame.intrinsics, frame.T_world_camera)
                                     if visible else np.zeros((0, 3), dtype=np.float32))
         self.frame, self.mask = frame, mask
         return Observation(stamp_ns=int(frame.stamp_ns), view=view, target_visible=visible,
                            num_target_points=int(len(self.target_points_world)),
-                           info={'mask_pixels': int(mask.sum()), 'scan_points': int(len(points))})
+                           info={'mask_pixels': int(mask.sum()), 'scan_points': scan_points})
 
     def plan_grasp(self) -> GraspPlanResult:
         return self.grasp_oracle.plan(self.frame, mask=self.mask, rng=self.grasp_rng,

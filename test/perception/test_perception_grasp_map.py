@@ -325,25 +325,63 @@ def test_grasp_a_map_coarser_than_the_clear_limit_does_not_clear_blind_space(fra
     assert _plan(blind, coarse_free, sensor_near_m=0.35, no_return_map_clear_res_m=0.03)[0].status == 'ok'
 
 
-def test_grasp_occupied_voxels_in_the_blind_zone_block_without_the_half_voxel_shrink(frame):
-    """A 3 cm slab of occupied voxels 0.185 m below the camera (mapped from an earlier view, outside the current
-    cloud) with a one-voxel hole over the box: the gripper shrunk by half a voxel (and the 5 mm margin) passes
-    through the hole, but nearer than the sensor's near limit nothing in the frame checks that space, so there a
-    voxel blocks once its centre lies in the gripper shrunk by the margin alone (the camera body's 50 mm half
-    width then reaches the hole's rim). The same slab beyond the near limit keeps the coarser test."""
-    occ, states = _free_map(0.03)
+def _slab_with_hole(resolution_m=0.03) -> OccupancyMap:
+    """A 3 cm slab of occupied voxels 0.185 m below the camera with a one-voxel hole over the box (mapped from an
+    earlier view: the current frame, which sees the box through it, holds none of its voxels)."""
+    occ, states = _free_map(resolution_m)
     k = _index(occ, (0.0, 0.0, 0.265))[2]
     hole = _index(occ, (-0.005, -0.005, 0.265))
     states[:, :, k] = OCCUPIED
     states[hole] = FREE
-    slab = OccupancyMap.from_states(states, occ.origin_m, occ.resolution_m)
-    seen, _ = _plan(frame, slab)
+    return OccupancyMap.from_states(states, occ.origin_m, occ.resolution_m)
+
+
+def test_grasp_occupied_voxels_in_the_blind_zone_block_without_the_half_voxel_shrink(frame):
+    """The near-limit rule alone (``map_exact_where_unseen`` off): the gripper shrunk by half a voxel (and the 5 mm
+    margin) passes through the slab's hole, but nearer than the sensor's near limit nothing in the frame checks
+    that space, so there a voxel blocks once its centre lies in the gripper shrunk by the margin alone (the camera
+    body's 50 mm half width then reaches the hole's rim). The same slab beyond the near limit keeps the coarser
+    test."""
+    slab = _slab_with_hole()
+    seen, _ = _plan(frame, slab, map_exact_where_unseen=False)
     assert seen.status == 'ok', seen.rejections
     assert np.linalg.norm(seen.best.contact_world[:2] - (-0.005, -0.005)) < 0.02  # through the hole
-    near, cands = _plan(frame, slab, sensor_near_m=0.35)
+    near, cands = _plan(frame, slab, sensor_near_m=0.35, map_exact_where_unseen=False)
     assert near.status == 'no_grasp' and near.rejections.get('approach_blocked_occupied', 0) > 0, near.rejections
     assert 'approach_blocked_no_return' not in near.rejections  # the frame has no holes: the voxels stopped it
     assert _plan(frame, sensor_near_m=0.35)[0].status == 'ok'
     assert 'chosen' not in {CANDIDATE_CODES[c] for c in cands.code}
-    beyond, _ = _plan(frame, slab, sensor_near_m=0.14)  # the slab lies farther than 0.14 m + half a voxel diagonal
+    # the slab lies farther than 0.14 m + half a voxel diagonal
+    beyond, _ = _plan(frame, slab, sensor_near_m=0.14, map_exact_where_unseen=False)
     assert beyond.status == 'ok' and np.allclose(beyond.best.contact_world, seen.best.contact_world)
+
+
+def test_grasp_occupied_voxels_the_frame_does_not_hold_block_without_the_half_voxel_shrink(frame):
+    """``map_exact_where_unseen`` (default): the slab's voxels hold no point of the current frame, so the
+    half-voxel allowance (which trusts the cloud to check the voxel's surface exactly) does not apply there, without
+    a near limit too: they are tested as cubes (the gripper grown by half a voxel edge less the margin). A map of
+    the frame itself (every occupied voxel holds its points) plans as before; one voxel that holds a cloud point
+    keeps the half-voxel test while the others lose it."""
+    from avplug_nodes.core.suction_grasp import _map_obstacle_blocks
+
+    slab = _slab_with_hole()
+    r, _ = _plan(frame, slab)
+    assert r.status == 'no_grasp' and r.rejections.get('approach_blocked_occupied', 0) > 0, r.rejections
+    assert _plan(frame, slab, map_exact_where_unseen=False)[0].status == 'ok'
+    own = _frame_map(frame, 0.03)
+    a, _ = _plan(frame, own)
+    b, _ = _plan(frame, own, map_exact_where_unseen=False)
+    assert a.status == b.status == 'ok' and np.allclose(a.best.contact_world, b.best.contact_world)
+    assert a.rejections == b.rejections
+    # the classification itself: a cloud point in one slab voxel keeps that voxel in the half-voxel set
+    p = SuctionGraspParams()
+    contact = np.array([[0.0, 0.0, 0.05]])
+    camera = np.array([0.01, 0.0, 0.45])
+    inside = np.array([[0.05, 0.03, 0.265]])
+    seen_c, _, _, res, blind_c, _ = _map_obstacle_blocks(slab, GripperModel(), contact, camera, p, np.zeros((0, 3)),
+                                                         None, inside)
+    voxel = slab.origin_m + (np.floor((inside[0] - slab.origin_m) / res) + 0.5) * res
+    assert len(seen_c.points) == 1 and np.allclose(seen_c.points[0], voxel)
+    assert len(blind_c.points) > 10 and not np.any(np.all(np.isclose(blind_c.points, voxel), axis=1))
+    all_c, _, _, _, none_c, _ = _map_obstacle_blocks(slab, GripperModel(), contact, camera, p, np.zeros((0, 3)))
+    assert len(none_c.points) == 0 and len(all_c.points) == len(blind_c.points) + 1

@@ -310,6 +310,14 @@ class SuctionGraspParams:
     map_margin_m: float = param(0.005, 'a map voxel blocks when its centre lies inside the gripper shrunk by this '
                                        'much plus half a voxel edge (m): a voxel only says that its cube holds a '
                                        'surface somewhere, so one the sweep grazes does not block', low=0.0)
+    map_exact_where_unseen: bool = param(True, "an occupied voxel that holds no point of the current cloud (seen "
+                                               "by an earlier view only: outside this field of view, hidden, a "
+                                               "dropout) blocks the approach once its centre lies in the gripper "
+                                               "grown by half a voxel edge less map_margin_m (the lift: shrunk by "
+                                               "map_margin_m): the half-voxel allowance is safe only where the "
+                                               "current cloud checks the surface exactly. Off: only "
+                                               "voxels nearer than sensor_near_m are tested apart, with the "
+                                               "gripper shrunk by map_margin_m")
     sensor_near_m: float = param(0.0, "the depth sensor's near limit (m; Fetch's Primesense Carmine 1.09: 0.35): a "
                                       "surface closer than this returns nothing, so the rays of large no-return "
                                       "regions are obstacles from the tool's lip out to this depth; 0 = off",
@@ -780,6 +788,20 @@ def no_return_points(depth_m: np.ndarray, intrinsics: CameraIntrinsics, near_m: 
                      np.broadcast_to(z, (x.size, z.size))], axis=-1).reshape(-1, 3)
 
 
+def _cloud_world(depth_m: np.ndarray, intrinsics: CameraIntrinsics, T_world_camera: np.ndarray,
+                 stride_px: int) -> np.ndarray:
+    """(N, 3) world points (metres) of every ``stride_px``-th pixel with a return: the samples the cloud check
+    tests, whose map voxels it covers (``map_exact_where_unseen``)."""
+    depth = np.asarray(depth_m)[::stride_px, ::stride_px]
+    with np.errstate(invalid='ignore'):
+        vs, us = np.nonzero(np.isfinite(depth) & (depth > 0))
+    z = depth[vs, us].astype(np.float64)
+    cam = np.stack([(us * stride_px - intrinsics.cx) / intrinsics.fx * z,
+                    (vs * stride_px - intrinsics.cy) / intrinsics.fy * z, z], axis=1)
+    T = np.asarray(T_world_camera, dtype=np.float64)
+    return cam @ T[:3, :3].T + T[:3, 3]
+
+
 def _in_blind_zone(blind_zone: Optional[tuple], points_world: np.ndarray) -> np.ndarray:
     """(N,) bool: which points (world, metres) lie nearer than the blind zone's depth limit along the view's optical
     axis (``blind_zone``: the axis n, n . camera and the limit, metres; None: no blind zone, all False)."""
@@ -792,12 +814,14 @@ def _in_blind_zone(blind_zone: Optional[tuple], points_world: np.ndarray) -> np.
 
 def _map_obstacle_blocks(occupancy, gripper: GripperModel, contacts_world: np.ndarray, camera_m: np.ndarray,
                          p: 'SuctionGraspParams', target_points_world: np.ndarray,
-                         blind_zone: Optional[tuple] = None):
-    """(occupied, occupied without the target's voxels, unknown obstacles, resolution, occupied in the blind zone,
-    the same without the target's voxels) of the map, as voxel-centre ``PointBlocks``, within reach of these grasps
-    (``MapSweeps``). ``blind_zone`` (the camera's optical axis n, n . camera and the depth limit, metres): occupied
-    voxels whose centre lies nearer than the limit along n go to the last two sets instead of the first two (all
-    of them with None)."""
+                         blind_zone: Optional[tuple] = None, cloud_world: Optional[np.ndarray] = None):
+    """(occupied, occupied without the target's voxels, unknown obstacles, resolution, occupied where the current
+    frame is blind, the same without the target's voxels) of the map, as voxel-centre ``PointBlocks``, within reach
+    of these grasps (``MapSweeps``). An occupied voxel goes to the last two sets instead of the first two when the
+    current cloud cannot check it: its centre lies nearer than the depth limit along the optical axis
+    (``blind_zone``: the axis n, n . camera and the limit, metres; None: no near limit), or the current cloud
+    (``cloud_world``, world, metres; None: every voxel outside the blind zone counts as checked) has no point in
+    it."""
     from avplug_nodes.core.occupancy_map import OCCUPIED, UNKNOWN
 
     res = float(occupancy.resolution_m)
@@ -824,6 +848,12 @@ def _map_obstacle_blocks(occupancy, gripper: GripperModel, contacts_world: np.nd
         occ_idx = np.argwhere(occupied)
         near = occ_idx[_in_blind_zone(blind_zone, sub_corner + (occ_idx + 0.5) * res)]
         blind[near[:, 0], near[:, 1], near[:, 2]] = True
+    if cloud_world is not None:  # the voxels of the current cloud, indexed as the map indexes them
+        seen = np.zeros_like(occupied)
+        fi = np.floor((cloud_world - corner) / res).astype(np.int64) - i0
+        fi = fi[np.all((fi >= 0) & (fi < np.array(sub.shape)), axis=1)]
+        seen[fi[:, 0], fi[:, 1], fi[:, 2]] = True
+        blind |= occupied & ~seen
     if p.map_unknown == 'none':
         unknown = np.zeros_like(occupied)
     elif p.map_unknown == 'all':
@@ -849,12 +879,20 @@ class MapSweeps:
     * **Occupied** voxels block when their centre lies in the sweep of the gripper shrunk by ``voxel_shrink_m``
       (``map_margin_m`` + half a voxel edge: the voxel's surface may lie anywhere in its cube, and the current cloud
       is checked exactly anyway); during the lift, voxels holding observed target points do not count (the target
-      leaves with the cup). In the sensor's **blind zone** (``sensor_near_m`` > 0: voxel centres nearer than the
-      near limit plus half a voxel diagonal along the view's optical axis) the current cloud holds nothing, so
-      there an occupied voxel blocks once its centre lies in the gripper shrunk by ``map_margin_m`` alone
-      (``blind_shrink_m``): in realistic rollouts the flange rim and the camera body's corners met flashlight and
-      spray-bottle tops that an earlier view had mapped, 0.28-0.36 m from the camera, within half a 3 cm voxel of
-      the tool.
+      leaves with the cup). Where the current cloud does not check a voxel, the voxel's surface may lie anywhere in
+      its cube, so there it blocks the approach once its centre lies in the gripper *grown* by half a voxel edge
+      less ``map_margin_m`` (``blind_shrink_m``; ``map_exact_where_unseen``), and the lift once it lies in the
+      gripper shrunk by ``map_margin_m`` alone (``blind_lift_shrink_m``): every occupied voxel that holds no point
+      of the current cloud (mapped from an earlier view only: outside this field of view, hidden, nearer than the
+      near limit, or where this frame dropped the returns), and every one in the sensor's **blind zone**
+      (``sensor_near_m`` > 0: voxel centres nearer than the near limit plus half a voxel diagonal along the view's
+      optical axis). At 3 cm the half-voxel shrink is 20 mm, more than the camera body's 15 mm half height: in
+      realistic rollouts the flange rim and the camera body's corners met flashlight, spray-bottle and extinguisher
+      surfaces that an earlier view had mapped, 0.28-0.43 m from the camera, where this frame returned nothing.
+      Why not the grown gripper in the lift too: it stopped lifts that come out (it rises straight up, a few cm
+      beside an occluder's top mapped by an earlier view), and in the 100-rollout runs every collision left was
+      one of the approach (README, issue 12). With ``map_exact_where_unseen`` off, only the blind zone's voxels
+      are tested apart, against the gripper shrunk by ``map_margin_m`` alone (the planner before 2026-12-24).
     * **Unknown** voxels (``map_unknown``: all of them, those within ``map_unknown_reach_m`` of an occupied voxel,
       i.e. the unseen side of what was seen, such as the back of an occluder, or none) block the same way. During
       the approach, unknown voxels behind the
@@ -891,14 +929,17 @@ class MapSweeps:
     occupied_lift_blind: PointBlocks
     blind_zone: Optional[tuple]  # (optical axis, axis . camera, depth limit) or None: no near limit
     blind_shrink_m: float
+    blind_lift_shrink_m: float
 
     @staticmethod
     def build(occupancy, gripper: GripperModel, contacts_world: np.ndarray, Rs_world: np.ndarray,
               standoffs: np.ndarray, p: 'SuctionGraspParams', T_world_camera: np.ndarray,
               target_points_world: np.ndarray, workcell: Optional[PointBlocks],
-              no_return_world: Optional[np.ndarray] = None) -> 'MapSweeps':
+              no_return_world: Optional[np.ndarray] = None,
+              cloud_world: Optional[np.ndarray] = None) -> 'MapSweeps':
         """The obstacle sets for these candidates (occupancy None: the workcell only; ``no_return_world``: the
-        points of ``no_return_points`` in the world, or None)."""
+        points of ``no_return_points`` in the world, or None; ``cloud_world``: the current cloud in the world,
+        whose voxels keep the half-voxel shrink, or None: every voxel outside the blind zone keeps it)."""
         T_wc = np.asarray(T_world_camera, dtype=np.float64)
         cam, n_cam = T_wc[:3, 3], T_wc[:3, 2]
         R_t = np.transpose(Rs_world, (0, 2, 1))
@@ -909,7 +950,7 @@ class MapSweeps:
                       if p.sensor_near_m > 0.0 else None)
         if occupancy is not None:
             occupied, occupied_lift, unknown, res, occupied_blind, occupied_lift_blind = _map_obstacle_blocks(
-                occupancy, gripper, contacts_world, cam, p, target_points_world, blind_zone)
+                occupancy, gripper, contacts_world, cam, p, target_points_world, blind_zone, cloud_world)
         # at the view the camera (the camera body's front face) is at the view pose, so the lip is cup + shaft ahead
         # of it: the approach the robot really sweeps starts there (the cloud check starts at the camera, harmless
         # for points, which are never behind it; for known faces and voxels it would test where the robot is now)
@@ -922,6 +963,7 @@ class MapSweeps:
                          (n_cam, float(n_cam @ cam)), float(p.contact_patch_radius_m),
                          float(p.contact_patch_radius_m) + 0.5 * np.sqrt(3.0) * res,
                          float(p.map_margin_m) + 0.5 * res, occupied_blind, occupied_lift_blind, blind_zone,
+                         float(p.map_margin_m) - (0.5 * res if p.map_exact_where_unseen else 0.0),
                          float(p.map_margin_m))
 
     def _pose(self, j: int) -> np.ndarray:
@@ -932,19 +974,22 @@ class MapSweeps:
     def _grow_and_patch(self, reason: str, blind: bool = False) -> tuple[float, float]:
         """(grow_m, patch radius) of the sweep tested for ``reason``: workcell samples against the sweep grown by
         ``WORKCELL_GROW_M``, no-return points against the gripper itself (both surface points, outside the contact
-        patch), voxel centres against the gripper shrunk by ``voxel_shrink_m`` (``blind``, occupied voxels in the
-        blind zone: ``blind_shrink_m``) outside ``exclude_radius_m``."""
+        patch), voxel centres against the gripper shrunk by ``voxel_shrink_m`` (``blind``, occupied voxels the
+        current cloud does not check: ``blind_shrink_m``, in the lift ``blind_lift_shrink_m``) outside
+        ``exclude_radius_m``."""
         if reason.endswith('workcell'):
             return WORKCELL_GROW_M, self.patch_radius_m
         if reason.endswith('no_return'):
             return 0.0, self.patch_radius_m
         if blind and reason.endswith('occupied'):
-            return -self.blind_shrink_m, self.exclude_radius_m
+            return -(self.blind_lift_shrink_m if reason.startswith('lift') else self.blind_shrink_m), \
+                self.exclude_radius_m
         return -self.voxel_shrink_m, self.exclude_radius_m
 
-    def first_block(self, j: int) -> Optional[tuple[str, np.ndarray, str]]:
-        """(reason, blocking voxel centre, 'approach' | 'lift') for candidate j, or None when its sweeps are free;
-        the reasons are ``MAP_REJECTIONS``, tested in that order."""
+    def first_block(self, j: int) -> Optional[tuple[str, np.ndarray, str, bool]]:
+        """(reason, blocking voxel centre, 'approach' | 'lift', whether it was tested as unseen by the current frame
+        with ``blind_shrink_m``) for candidate j, or None when its sweeps are free; the reasons are
+        ``MAP_REJECTIONS``, tested in that order."""
         T = self._pose(j)
         c = self.contacts_world[j]
         down, up = (0.0, 0.0, -1.0), self.lift_dirs_tool[j]
@@ -966,17 +1011,18 @@ class MapSweeps:
             grow, patch = self._grow_and_patch(reason, blind)
             hit = self.gripper.sweep_first_touch(blocks, T, direction, float(length), c, patch, grow, keep)
             if hit >= 0:
-                return reason, blocks.points[hit].copy(), phase
+                return reason, blocks.points[hit].copy(), phase, blind
         return None
 
-    def point_blocks(self, candidates: np.ndarray, point: np.ndarray, reason: str) -> np.ndarray:
-        """(K,) bool: the obstacle ``point`` that blocked a better grasp for ``reason`` lies in these candidates'
-        sweep of the same phase, tested the same way."""
+    def point_blocks(self, candidates: np.ndarray, point: np.ndarray, reason: str, blind: bool = False) -> np.ndarray:
+        """(K,) bool: the obstacle ``point`` that blocked a better grasp for ``reason`` (``blind``: as a voxel unseen
+        by the current frame, ``first_block``) lies in these candidates' sweep of the same phase, tested the same
+        way."""
         idx = np.asarray(candidates, dtype=np.int64)
         if idx.size == 0:
             return np.zeros(0, dtype=bool)
         phase = reason.split('_', 1)[0]
-        grow, patch = self._grow_and_patch(reason, bool(_in_blind_zone(self.blind_zone, point)[0]))
+        grow, patch = self._grow_and_patch(reason, blind)
         shapes = _grown_shapes(self.gripper, grow)
         if phase == 'approach':
             dirs = np.tile(np.array([0.0, 0.0, -1.0]), (idx.size, 1))
@@ -1197,8 +1243,11 @@ class SuctionGraspPlanner:
 
                 no_return_world = no_return_world[occupancy.states(no_return_world) != FREE]
         if p.check_collisions and order.size and (use_map or p.workcell != 'none' or no_return_world is not None):
+            cloud_world = (_cloud_world(depth, intrinsics, T, int(p.collision_stride_px))
+                           if use_map and p.map_exact_where_unseen else None)
             sweeps = self._map_sweeps(occupancy if use_map else None, T, contact_cam[order], approach_cam[order],
-                                      P[V].astype(np.float64) @ R_wc.T + t_wc, frames, no_return_world)
+                                      P[V].astype(np.float64) @ R_wc.T + t_wc, frames, no_return_world,
+                                      cloud_world)
         chosen = -1
         remaining = np.arange(order.size)  # positions in ``order`` still to check, best first
         while remaining.size:
@@ -1217,11 +1266,11 @@ class SuctionGraspPlanner:
                 collision_free[chosen] = True
                 code[chosen] = -1
                 break
-            reason, point, _phase = blocked
+            reason, point, _phase, blind = blocked
             code[order[j]] = CANDIDATE_CODES.index(reason)
             rest = remaining[k + 1:]
             # the obstacle that stopped this grasp stops every later one whose sweep it lies in: no need to look again
-            same = sweeps.point_blocks(rest, point, reason)
+            same = sweeps.point_blocks(rest, point, reason, blind)
             code[order[rest[same]]] = CANDIDATE_CODES.index(reason)
             checked[order[rest[same]]] = True
             remaining = rest[~same]
@@ -1282,7 +1331,8 @@ class SuctionGraspPlanner:
     def _map_sweeps(self, occupancy, T_world_camera: np.ndarray, contacts_cam: np.ndarray,
                     approaches_cam: np.ndarray, target_points_world: np.ndarray,
                     frames: Optional[tuple[np.ndarray, np.ndarray]] = None,
-                    no_return_world: Optional[np.ndarray] = None) -> 'MapSweeps':
+                    no_return_world: Optional[np.ndarray] = None,
+                    cloud_world: Optional[np.ndarray] = None) -> 'MapSweeps':
         """The step-5 checks of these (ranked) candidates against ``occupancy`` (see ``MapSweeps``); ``frames``:
         their ``_tool_frames`` when already computed."""
         p = self.params
@@ -1291,7 +1341,7 @@ class SuctionGraspPlanner:
         Rs_world = np.ascontiguousarray(np.einsum('ij,mjk->mik', R_wc, Rs))
         contacts_world = np.ascontiguousarray(contacts_cam @ R_wc.T + t_wc)
         return MapSweeps.build(occupancy, self._gripper, contacts_world, Rs_world, standoffs, p, T_world_camera,
-                               target_points_world, self._workcell, no_return_world)
+                               target_points_world, self._workcell, no_return_world, cloud_world)
 
     def _first_free(self, contacts_cam: np.ndarray, approaches_cam: np.ndarray, scene: dict,
                     frames: Optional[tuple[np.ndarray, np.ndarray]] = None) -> int:

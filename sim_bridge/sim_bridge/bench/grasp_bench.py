@@ -207,8 +207,13 @@ def main(args) -> int:
     occ = make_map(dataclasses.replace(MapParams(), resolution_m=0.01))
     occ.insert_scan(depth_to_world_points(frame.depth_m, frame.intrinsics, frame.T_world_camera),
                     frame.T_world_camera[:3, 3])
+    # and the map check with the half-voxel allowance for every voxel (map_exact_where_unseen off: what the
+    # current cloud's voxel test costs, on a map of this frame alone)
     cases = (('cloud', SuctionGraspParams(num_candidates=args.candidates), None),
-             ('cloud+map+workcell', SuctionGraspParams(num_candidates=args.candidates, workcell='tabletop'), occ))
+             ('cloud+map+workcell', SuctionGraspParams(num_candidates=args.candidates, workcell='tabletop'), occ),
+             ('cloud+map+workcell, map_exact_where_unseen off',
+              SuctionGraspParams(num_candidates=args.candidates, workcell='tabletop', map_exact_where_unseen=False),
+              occ))
     out = {'candidates': args.candidates, 'frame': source, 'width': w, 'height': h, 'repeats': args.repeats}
     for name, params, occupancy in cases:
         result, times_ms = _timed_plans(SuctionGraspPlanner(params), frame, mask, args.seed, args.repeats, occupancy)
@@ -217,7 +222,7 @@ def main(args) -> int:
               f'quality {result.best.quality if result.best else float("nan"):.3f}, rejections {result.rejections}')
         print(f'{name}: plan time over {args.repeats} runs: median {med:.2f} ms, min {min(times_ms):.2f}, '
               f'max {max(times_ms):.2f}')
-        key = '' if name == 'cloud' else '_map'
+        key = {'cloud': '', 'cloud+map+workcell': '_map'}.get(name, '_map_unseen_off')
         out.update({f'plan_ms_median{key}': round(med, 3), f'plan_ms_min{key}': round(min(times_ms), 3),
                     f'status{key}': result.status})
     print(json.dumps(out))
