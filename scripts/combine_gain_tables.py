@@ -14,12 +14,12 @@ rollouts where both found a grasp; issue 14's "travel no worse": a small p would
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 from typing import Optional
 
-from sim_bridge.bench.report_table import format_table, summarize, target_label, target_of, wilcoxon_less
+from sim_bridge.bench.report_table import (format_table, load_results, summarize, target_label, target_of,
+                                           wilcoxon_less)
 
 
 def _f(v, d=1):
@@ -75,8 +75,7 @@ def compact_table(rows: list[dict], travel_p: Optional[dict] = None) -> str:
 
 
 def load(path: Path) -> list[dict]:
-    data = json.loads((path / 'results.json').read_text())
-    return list(data['rollouts'])
+    return list(load_results(path)['rollouts'])
 
 
 def main(argv=None) -> int:

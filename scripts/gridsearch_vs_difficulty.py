@@ -13,23 +13,12 @@ Each DIR holds ``results.json`` or ``results.json.gz`` (with ``rollouts`` and ``
 from __future__ import annotations
 
 import argparse
-import gzip
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from sim_bridge.bench.report_table import difficulty, paired_steps, target_label, target_of
-
-
-def load(folder: Path) -> dict:
-    """The run's results: ``results.json`` or ``results.json.gz`` in ``folder``."""
-    for name, opener in (('results.json', open), ('results.json.gz', gzip.open)):
-        if (folder / name).is_file():
-            with opener(folder / name, 'rt') as fh:
-                return json.load(fh)
-    raise FileNotFoundError(f'{folder}: no results.json or results.json.gz')
+from sim_bridge.bench.report_table import difficulty, load_results, paired_steps, target_label, target_of
 
 
 def rows(records: list[dict], probes: list[dict], max_steps: int) -> list[dict]:
@@ -82,7 +71,7 @@ def main(argv=None) -> int:
     probes: list[dict] = []
     try:
         for folder in args.runs:
-            data = load(folder)
+            data = load_results(folder)
             records += data.get('rollouts', [])
             probes += data.get('probes', [])
         table = rows(records, probes, args.max_steps)

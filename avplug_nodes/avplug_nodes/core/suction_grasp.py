@@ -788,20 +788,6 @@ def no_return_points(depth_m: np.ndarray, intrinsics: CameraIntrinsics, near_m: 
                      np.broadcast_to(z, (x.size, z.size))], axis=-1).reshape(-1, 3)
 
 
-def _cloud_world(depth_m: np.ndarray, intrinsics: CameraIntrinsics, T_world_camera: np.ndarray,
-                 stride_px: int) -> np.ndarray:
-    """(N, 3) world points (metres) of every ``stride_px``-th pixel with a return: the samples the cloud check
-    tests, whose map voxels it covers (``map_exact_where_unseen``)."""
-    depth = np.asarray(depth_m)[::stride_px, ::stride_px]
-    with np.errstate(invalid='ignore'):
-        vs, us = np.nonzero(np.isfinite(depth) & (depth > 0))
-    z = depth[vs, us].astype(np.float64)
-    cam = np.stack([(us * stride_px - intrinsics.cx) / intrinsics.fx * z,
-                    (vs * stride_px - intrinsics.cy) / intrinsics.fy * z, z], axis=1)
-    T = np.asarray(T_world_camera, dtype=np.float64)
-    return cam @ T[:3, :3].T + T[:3, 3]
-
-
 def _in_blind_zone(blind_zone: Optional[tuple], points_world: np.ndarray) -> np.ndarray:
     """(N,) bool: which points (world, metres) lie nearer than the blind zone's depth limit along the view's optical
     axis (``blind_zone``: the axis n, n . camera and the limit, metres; None: no blind zone, all False)."""
@@ -1243,7 +1229,7 @@ class SuctionGraspPlanner:
 
                 no_return_world = no_return_world[occupancy.states(no_return_world) != FREE]
         if p.check_collisions and order.size and (use_map or p.workcell != 'none' or no_return_world is not None):
-            cloud_world = (_cloud_world(depth, intrinsics, T, int(p.collision_stride_px))
+            cloud_world = (self._cloud_world(depth, intrinsics, T, int(p.collision_stride_px))
                            if use_map and p.map_exact_where_unseen else None)
             sweeps = self._map_sweeps(occupancy if use_map else None, T, contact_cam[order], approach_cam[order],
                                       P[V].astype(np.float64) @ R_wc.T + t_wc, frames, no_return_world,
@@ -1311,6 +1297,19 @@ class SuctionGraspPlanner:
             self._rays_xy = ((np.arange(intrinsics.width, dtype=np.float64) - intrinsics.cx) / intrinsics.fx,
                              (np.arange(intrinsics.height, dtype=np.float64) - intrinsics.cy) / intrinsics.fy)
         return self._rays_xy
+
+    def _cloud_world(self, depth_m: np.ndarray, intrinsics: CameraIntrinsics, T_world_camera: np.ndarray,
+                     stride_px: int) -> np.ndarray:
+        """(N, 3) world points (metres) of every ``stride_px``-th pixel with a return: the samples the cloud check
+        tests, whose map voxels it covers (``map_exact_where_unseen``)."""
+        xs, ys = self._rays(intrinsics)
+        depth = np.asarray(depth_m)[::stride_px, ::stride_px]
+        with np.errstate(invalid='ignore'):
+            vs, us = np.nonzero(np.isfinite(depth) & (depth > 0))
+        z = depth[vs, us].astype(np.float64)
+        cam = np.stack([xs[us * stride_px] * z, ys[vs * stride_px] * z, z], axis=1)
+        T = np.asarray(T_world_camera, dtype=np.float64)
+        return cam @ T[:3, :3].T + T[:3, 3]
 
     def _tool_frames(self, contacts_cam: np.ndarray, approaches_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(M, 3, 3) tool axes (columns x, y, z; z = approach, x = the camera's x made perpendicular) and (M,)

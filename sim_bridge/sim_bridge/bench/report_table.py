@@ -43,6 +43,20 @@ TARGET_ORDER = ('a19_bulb', 'mug', 'cracker_box', 'mustard_bottle')  # sim_bridg
 TARGET_LABEL = {'a19_bulb': 'A19 bulb', 'mug': 'Mug', 'cracker_box': 'Cracker box', 'mustard_bottle': 'Mustard bottle'}
 
 
+def load_results(folder: Path) -> dict:
+    """An ``avplug-bench rollouts`` output folder's results: ``results.json``, or the ``results.json.gz`` that
+    ``docs/`` keeps (``{"rollouts": [...], "probes": [...], ...}``); FileNotFoundError without either."""
+    import gzip
+    import json
+
+    folder = Path(folder)
+    for name, opener in (('results.json', open), ('results.json.gz', gzip.open)):
+        if (folder / name).is_file():
+            with opener(folder / name, 'rt') as fh:
+                return json.load(fh)
+    raise FileNotFoundError(f'{folder}: no results.json or results.json.gz')
+
+
 def target_of(record: dict) -> str:
     """The record's (or row's) target kind; records from before targets existed are the bulb's."""
     return str(record.get('target') or DEFAULT_TARGET)
