@@ -4,7 +4,11 @@
 records are relabelled ``avplug_no_gain`` ("AVPLUG, gain off"), so the p column of every other row is the paired
 one-sided Wilcoxon p-value that AVPLUG *with* the gain needs fewer steps (report_table.summarize).
 
-    .venv/bin/python scripts/combine_gain_tables.py --gain-on DIR --gain-off DIR [--out table.md] [--compact]
+    .venv/bin/python scripts/combine_gain_tables.py --gain-on DIR [DIR ...] --gain-off DIR [--out table.md] [--compact]
+
+``--gain-on`` takes one run or several on the same scenes and seeds that together hold every policy (AVPLUG with the
+gain, and the baselines run one ``--policy`` at a time); a policy that two of them hold for the same rollout is an
+error, since the table would count it twice.
 
 ``--compact``: one row per (target, scene, tier): AVPLUG's median steps with / without the gain (p: the gain takes
 fewer), each baseline's median steps with its p-value against AVPLUG with the gain, extraction success and median
@@ -78,19 +82,41 @@ def load(path: Path) -> list[dict]:
     return list(load_results(path)['rollouts'])
 
 
+def rollout_key(record: dict) -> tuple:
+    """What identifies one rollout of one policy: (target, scene, tier, rollout index, policy)."""
+    return (target_of(record), record['scene'], int(record['tier']), int(record.get('index', 0)), record['policy'])
+
+
+def load_runs(paths: list[Path]) -> list[dict]:
+    """The records of several runs, concatenated; ValueError naming the two runs if a rollout key repeats."""
+    seen: dict[tuple, Path] = {}
+    records = []
+    for path in paths:
+        for r in load(path):
+            key = rollout_key(r)
+            if key in seen:
+                raise ValueError(f'{path} and {seen[key]} both hold {key[4]} on {key[0]} {key[1]} tier {key[2]} '
+                                 f'#{key[3]}')
+            seen[key] = path
+            records.append(r)
+    return records
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument('--gain-on', required=True, type=Path)
+    ap.add_argument('--gain-on', required=True, type=Path, nargs='+',
+                    help='the gain-on run(s): together every policy, each once per rollout')
     ap.add_argument('--gain-off', required=True, type=Path)
     ap.add_argument('--out', type=Path, default=None)
     ap.add_argument('--compact', action='store_true', help='one row per configuration')
     args = ap.parse_args(argv)
-    for d in (args.gain_on, args.gain_off):
-        if not (d / 'results.json').is_file():
-            print(f'combine_gain_tables: no results.json in {d}', file=sys.stderr)
-            return 2
-    on = load(args.gain_on)
-    off = [{**r, 'policy': 'avplug_no_gain'} for r in load(args.gain_off) if r['policy'] == 'avplug']
+    try:
+        on = load_runs(args.gain_on)
+        gain_off = load(args.gain_off)
+    except (FileNotFoundError, ValueError) as exc:
+        print(f'combine_gain_tables: {exc}', file=sys.stderr)
+        return 2
+    off = [{**r, 'policy': 'avplug_no_gain'} for r in gain_off if r['policy'] == 'avplug']
     rows = summarize(on + off)
     text = compact_table(rows, travel_more_p(on + off)) if args.compact else format_table(rows)
     if args.out:

@@ -226,6 +226,19 @@ def test_bench_gain_off_records_tabulate_beside_the_gain(tmp_path, capsys):
     p_more = combine.travel_more_p(combined)[('a19_bulb', 'tabletop', 1)]
     assert p_more is not None and p_more < 0.01
     assert combine.main(['--gain-on', str(tmp_path / 'missing'), '--gain-off', str(tmp_path / 'off')]) == 2
+    # the gain-on side from several runs (AVPLUG in one, each baseline in its own): the same table
+    for policy in ('avplug', 'gridsearch', 'random', 'nbv'):
+        (tmp_path / policy).mkdir()
+        (tmp_path / policy / 'results.json').write_text(json.dumps(
+            {'rollouts': [r for r in recs if r['policy'] == policy]}))
+    capsys.readouterr()
+    split = [str(tmp_path / p) for p in ('avplug', 'gridsearch', 'random', 'nbv')]
+    assert combine.main(['--gain-on', *split, '--gain-off', str(tmp_path / 'off'), '--out', str(tmp_path / 's.md')]) == 0
+    assert (tmp_path / 's.md').read_text() == (tmp_path / 't.md').read_text()
+    # a policy held by two of the runs would be counted twice: refused with one line naming both runs
+    assert combine.main(['--gain-on', *split, str(tmp_path / 'on'), '--gain-off', str(tmp_path / 'off')]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(tmp_path / 'on') in err[0] and 'tier 1' in err[0], err
 
 
 def test_gridsearch_vs_difficulty_script_ranks_harder_scenes_against_more_steps(tmp_path, capsys):
