@@ -18,6 +18,7 @@ SUBCOMMANDS = {
     'decode': ('sim_bridge.bench.decode_bench', 'PointCloud2 / Image decoding at 640x480'),
     'ik': ('sim_bridge.bench.arm_bench', 'FetchArm camera-pose IK on the seed view spheres'),
     'rollouts': ('sim_bridge.bench.rollouts', 'Table 4.1 / Fig. 4.2: AVPLUG vs GridSearch rollouts'),
+    'solvable': ('sim_bridge.bench.solvable', "which of a rollouts run's misses no lattice view could solve"),
 }
 
 

@@ -258,7 +258,9 @@ def probe_lattice(probe: dict) -> dict:
     """Render every ``stride``-th (default ``PROBE_STRIDE``) GridSearch lattice view of the probe's scene and ask the
     oracle as an episode's first grasp plan from that view would (``inprocess.first_frame_judge``: the rollouts'
     detector and planner settings, the map of that one frame); the result has ``graspable_fraction`` (or
-    ``failure``)."""
+    ``failure``). With ``stop_at_first`` (``avplug-bench solvable``) it stops at the first graspable view, in the
+    lattice's raster order, and has instead ``solvable`` (some view is graspable), ``first_graspable_view`` (its
+    position in the probed list, or None) and ``views_probed``."""
     from avplug_nodes.core.grid_search import GridSearchPlanner
     from sim_bridge.grasp_oracle import SimGraspOracle
     from sim_bridge.inprocess import RolloutConfig, first_frame_judge
@@ -280,9 +282,14 @@ def probe_lattice(probe: dict) -> dict:
                             sensing=sensing, detector=probe.get('detector', 'ground_truth'))
         judge = first_frame_judge(oracle, cfg)
         views = GridSearchPlanner(world.sphere).grid_views()[::int(probe.get('stride', PROBE_STRIDE))]
-        graspable = [judge(world.render(v)) for v in views]
-        out.update(views=len(views), graspable=int(sum(graspable)),
-                   graspable_fraction=float(np.mean(graspable)) if views else None)
+        if probe.get('stop_at_first'):
+            first = next((i for i, v in enumerate(views) if judge(world.render(v))), None)
+            out.update(views=len(views), solvable=first is not None, first_graspable_view=first,
+                       views_probed=len(views) if first is None else first + 1)
+        else:
+            graspable = [judge(world.render(v)) for v in views]
+            out.update(views=len(views), graspable=int(sum(graspable)),
+                       graspable_fraction=float(np.mean(graspable)) if views else None)
     finally:
         world.close()
     out['wall_s'] = time.perf_counter() - t0
@@ -346,26 +353,27 @@ def _worker_main(conn, threads: int) -> None:
 class _Progress:
     """Progress on stderr: a one-line bar redrawn on a terminal, else (a log file) one line a minute."""
 
-    def __init__(self, total: int) -> None:
+    def __init__(self, total: int, label: str = 'avplug-bench rollouts', missed: str = 'not extracted') -> None:
         self.total, self.done, self.failed = total, 0, 0
+        self.label, self.missed = label, missed  # missed: a rollout that did not extract, or a probe found unsolvable
         self.tty = sys.stderr.isatty()
         self.t0 = time.monotonic()
         self._next_log = self.t0 + 60.0
 
     def update(self, results: list[dict]) -> None:
         self.done += len(results)
-        self.failed += sum(0 if (r.get('probe') or r.get('success')) else 1 for r in results)
+        self.failed += sum((r.get('solvable') is False) if r.get('probe') else not r.get('success') for r in results)
         elapsed = time.monotonic() - self.t0
         eta = elapsed / self.done * (self.total - self.done)
         if self.tty:
             width = 30
             filled = int(width * self.done / max(1, self.total))
             sys.stderr.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {self.done}/{self.total} "
-                             f"failed {self.failed}  {elapsed:5.0f}s elapsed, ~{eta:4.0f}s left ")
+                             f"{self.missed} {self.failed}  {elapsed:5.0f}s elapsed, ~{eta:4.0f}s left ")
             sys.stderr.flush()
         elif time.monotonic() >= self._next_log or self.done == self.total:
             self._next_log = time.monotonic() + 60.0
-            print(f'avplug-bench rollouts: {self.done}/{self.total} done ({self.failed} not extracted), '
+            print(f'{self.label}: {self.done}/{self.total} done ({self.failed} {self.missed}), '
                   f'{elapsed:.0f} s elapsed, ~{eta:.0f} s left', file=sys.stderr, flush=True)
 
     def close(self) -> None:

@@ -1,0 +1,177 @@
+"""`avplug-bench solvable DIR`: which of a rollouts run's misses no view of the GridSearch lattice could have solved.
+
+A rollout that did not extract its target either chose badly or met a scene where, at the scene's start state, the
+target is graspable from no view of V at all (a mug on the counter that stands with every sealable face turned away
+from the slice of V under the cabinet). Success rates mix the two. For every rollout of ``--policy`` (default
+AVPLUG) in DIR's ``results.json`` (or ``.gz``) that did not extract the target, this renders the scene's GridSearch
+lattice views in raster order at ``--stride`` (default 1: every view) and asks the run's own oracle, as the
+difficulty probe does (``rollouts.probe_lattice``: an episode's first grasp plan from that view), stopping at the
+first graspable view. A miss with no graspable view is *unsolvable on the lattice*. A rollout that extracted its
+target is solvable by definition, so
+
+    extracted of solvable = extracted / (rollouts - unsolvable misses).
+
+The lattice is a sample of V (212 tabletop / 259 counter views at stride 1, the views GridSearch visits); a policy
+whose views lie between lattice points could still find a grasp there, so "unsolvable" means "on the lattice". Only
+scenes the run built from the tiers are probed (a scene-file run is refused). The probes run in the benchmark's
+worker pool (``--jobs``); a stop (Ctrl-C / SIGTERM) writes what was probed.
+
+Writes DIR/solvable.json (``{"probes": [...], "configs": [...], "summary": {...}}``) and DIR/solvable.md, and prints
+the table and, as its last stdout line, a JSON summary.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Optional, Sequence
+
+from avplug_nodes import shutdown
+
+SOLVABLE_STRIDE = 1  # every lattice view: a miss is called unsolvable only if GridSearch's whole lattice fails
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from sim_bridge.bench.rollouts import POLICIES, _one_line_error
+
+    parser.error = _one_line_error('avplug-bench solvable')
+    parser.add_argument('results', type=Path, help='an `avplug-bench rollouts` output folder')
+    parser.add_argument('--policy', default='avplug', choices=POLICIES, help="whose misses are probed")
+    parser.add_argument('--stride', type=int, default=SOLVABLE_STRIDE,
+                        help='probe every N-th lattice view (default 1: all of them)')
+    parser.add_argument('--jobs', type=int, default=max(1, os.cpu_count() or 1),
+                        help='parallel worker processes (0: run in this process)')
+
+
+def miss_probes(records: Sequence[dict], summary: dict, policy: str, stride: int) -> list[dict]:
+    """One early-stopping lattice probe per rollout of ``policy`` that did not extract its target, with the run's
+    oracle, sensing, detector and grasp parameters (a record's own value first)."""
+    from sim_bridge.bench.report_table import target_of
+
+    probes = []
+    for r in records:
+        if r['policy'] != policy or r.get('success'):
+            continue
+        probes.append({'probe': 'lattice', 'stop_at_first': True, 'stride': int(stride),
+                       'scene': r['scene'], 'tier': int(r['tier']), 'target': target_of(r),
+                       'seed': int(r['seed']), 'index': int(r.get('index', 0)),
+                       'oracle': r.get('oracle') or summary.get('oracle') or 'dexnet3',
+                       'sensing': r.get('sensing') or summary.get('sensing') or 'ideal',
+                       'detector': r.get('detector') or summary.get('detector') or 'ground_truth',
+                       'grasp_params': dict(r.get('grasp_params') or summary.get('grasp_params') or {}),
+                       'miss_failure': r.get('failure')})
+    return probes
+
+
+def tabulate(records: Sequence[dict], probes: Sequence[dict], policy: str) -> list[dict]:
+    """Per (target, scene, tier) of ``policy``'s records: rollouts, extracted, misses, probed (misses with a probe
+    that ran), unsolvable (probed misses with no graspable lattice view, and their rollout indices), and
+    extracted_of_solvable = extracted / (rollouts - unsolvable)."""
+    from sim_bridge.bench.report_table import SCENE_ORDER, _target_rank, target_of
+
+    rows: dict[tuple, dict] = {}
+    for r in records:
+        if r['policy'] != policy:
+            continue
+        key = (target_of(r), r['scene'], int(r['tier']))
+        row = rows.setdefault(key, {'target': key[0], 'scene': key[1], 'tier': key[2], 'rollouts': 0,
+                                    'extracted': 0, 'misses': 0, 'probed': 0, 'unsolvable': 0,
+                                    'unsolvable_indices': [], 'not_probed': []})
+        row['rollouts'] += 1
+        row['extracted' if r.get('success') else 'misses'] += 1
+    for p in probes:
+        row = rows.get((target_of(p), p['scene'], int(p['tier'])))
+        if row is None:
+            continue
+        if p.get('solvable') is None:  # the probe did not run: the scene did not settle, or it crashed
+            row['not_probed'].append({'index': p['index'], 'reason': p.get('failure')})
+            continue
+        row['probed'] += 1
+        if not p['solvable']:
+            row['unsolvable'] += 1
+            row['unsolvable_indices'].append(int(p['index']))
+    for row in rows.values():
+        row['unsolvable_indices'].sort()
+        solvable = row['rollouts'] - row['unsolvable']
+        row['extracted_of_solvable'] = row['extracted'] / solvable if solvable else None
+    return [rows[k] for k in sorted(rows, key=lambda k: (*_target_rank(k[0]), SCENE_ORDER.index(k[1])
+                                                         if k[1] in SCENE_ORDER else 99, k[1], k[2]))]
+
+
+def format_solvable(rows: Sequence[dict]) -> str:
+    """Markdown table of ``tabulate``'s rows."""
+    from sim_bridge.bench.report_table import target_label
+
+    lines = ['| Target | Scene | Tier | Extracted | Misses | Probed | Unsolvable on the lattice | '
+             'Extracted of solvable |',
+             '|---|---|---|---:|---:|---:|---|---:|']
+    for r in rows:
+        idx = ', '.join(f'#{i}' for i in r['unsolvable_indices'])
+        of = '—' if r['extracted_of_solvable'] is None else (
+            f"{100.0 * r['extracted_of_solvable']:.0f} % ({r['extracted']}/{r['rollouts'] - r['unsolvable']})")
+        lines.append(f"| {target_label(r['target'])} | {r['scene'].capitalize()} | {r['tier']} "
+                     f"| {100.0 * r['extracted'] / max(1, r['rollouts']):.0f} % ({r['extracted']}/{r['rollouts']}) "
+                     f"| {r['misses']} | {r['probed']} | {r['unsolvable']}{f' ({idx})' if idx else ''} | {of} |")
+    return '\n'.join(lines) + '\n'
+
+
+def _fail(message: str) -> int:
+    print(f'avplug-bench solvable: error: {message}', file=sys.stderr)
+    return 2
+
+
+def main(args: argparse.Namespace) -> int:
+    from sim_bridge.bench.report_table import load_results
+    from sim_bridge.bench.rollouts import _Progress, run_local
+
+    if args.stride < 1:
+        return _fail(f'--stride must be >= 1, got {args.stride}')
+    if args.jobs < 0:
+        return _fail(f'--jobs must be >= 0, got {args.jobs}')
+    try:
+        run = load_results(args.results)
+    except FileNotFoundError as exc:
+        return _fail(str(exc))
+    except ValueError as exc:  # json.JSONDecodeError, a broken gzip
+        return _fail(f'{args.results}: unreadable results: {exc}')
+    records, summary = list(run.get('rollouts') or []), dict(run.get('summary') or {})
+    if summary.get('scene_file') or any(r.get('scene_file') for r in records):
+        return _fail(f'{args.results} is a scene-file run; only the tiers\' generated scenes can be rebuilt and probed')
+    if not any(r['policy'] == args.policy for r in records):
+        return _fail(f'{args.results} holds no {args.policy} rollouts')
+
+    t0 = time.monotonic()
+    tasks = miss_probes(records, summary, args.policy, args.stride)
+    progress = _Progress(len(tasks), label='avplug-bench solvable', missed='unsolvable')
+    slots: list[Optional[list]] = [None] * len(tasks)
+    interrupted = None
+    with shutdown.deferred():  # writing the results is never cut short
+        try:
+            with shutdown.unwinding():
+                run_local(tasks, args.jobs, progress, slots)
+        except shutdown.ShutdownRequested as stop:
+            shutdown.STATE.acknowledged = True
+            interrupted = signal.Signals(stop.signum).name
+        finally:
+            progress.close()
+        probes = [p for results in slots if results for p in results]
+        rows = tabulate(records, probes, args.policy)
+        out_summary = {'policy': args.policy, 'stride': args.stride, 'misses': len(tasks), 'probed': len(probes),
+                       'interrupted': interrupted, 'wall_s': round(time.monotonic() - t0, 1),
+                       'jobs': args.jobs, 'results': str(args.results)}
+        shutdown.write_text_atomic(args.results / 'solvable.json', json.dumps(
+            {'probes': probes, 'configs': rows, 'summary': out_summary}, indent=1) + '\n')
+        table = format_solvable(rows)
+        header = (f"Misses of {args.policy} probed on the GridSearch lattice (stride {args.stride}, stop at the first "
+                  f"graspable view), oracle {summary.get('oracle', 'dexnet3')}: {len(probes)} of {len(tasks)} "
+                  f"misses, {out_summary['wall_s']:.0f} s wall, {args.jobs} jobs."
+                  + (f' Interrupted by {interrupted}.' if interrupted else '') + '\n\n')
+        shutdown.write_text_atomic(args.results / 'solvable.md', header + table)
+        print(table)
+        print(json.dumps({'solvable_json': str(args.results / 'solvable.json'), **out_summary,
+                          'unsolvable': sum(r['unsolvable'] for r in rows)}))
+    return 0

@@ -1,0 +1,95 @@
+"""`avplug-bench solvable` (sim_bridge/bench/solvable.py): a run's misses probed on the GridSearch lattice."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from sim_bridge.bench import solvable
+from sim_bridge.bench.rollouts import probe_lattice, rollout_seed
+
+
+def _record(index: int, success: bool, policy: str = 'avplug', tier: int = 1, scene: str = 'tabletop') -> dict:
+    return {'scene': scene, 'tier': tier, 'target': 'mug', 'policy': policy, 'index': index,
+            'seed': rollout_seed(0, scene, tier, index), 'success': success, 'grasp_found': success,
+            'failure': None if success else 'step limit'}
+
+
+def test_tabulate_removes_only_unsolvable_misses_from_the_denominator():
+    records = [_record(i, i not in (1, 2, 3)) for i in range(10)] + [_record(0, False, policy='gridsearch')]
+    probes = [{'scene': 'tabletop', 'tier': 1, 'target': 'mug', 'index': 1, 'solvable': False},
+              {'scene': 'tabletop', 'tier': 1, 'target': 'mug', 'index': 2, 'solvable': True},
+              {'scene': 'tabletop', 'tier': 1, 'target': 'mug', 'index': 3, 'failure': 'scene did not settle'}]
+    (row,) = solvable.tabulate(records, probes, 'avplug')
+    assert (row['rollouts'], row['extracted'], row['misses'], row['probed'], row['unsolvable']) == (10, 7, 3, 2, 1)
+    assert row['unsolvable_indices'] == [1]
+    assert row['not_probed'] == [{'index': 3, 'reason': 'scene did not settle'}]
+    assert row['extracted_of_solvable'] == pytest.approx(7 / 9)  # a miss the probe could not judge stays counted
+    table = solvable.format_solvable([row])
+    assert '| Mug | Tabletop | 1 | 70 % (7/10) | 3 | 2 | 1 (#1) | 78 % (7/9) |' in table
+
+
+def test_miss_probes_take_only_the_policys_misses_with_the_runs_settings():
+    records = [_record(0, True), _record(1, False), _record(2, False, policy='nbv')]
+    summary = {'oracle': 'planarity', 'sensing': 'realistic', 'detector': 'hsv', 'grasp_params': {'check_map': False}}
+    (probe,) = solvable.miss_probes(records, summary, 'avplug', stride=3)
+    assert probe['index'] == 1 and probe['seed'] == records[1]['seed'] and probe['stop_at_first']
+    assert (probe['oracle'], probe['sensing'], probe['detector'], probe['stride']) == ('planarity', 'realistic',
+                                                                                       'hsv', 3)
+    assert probe['grasp_params'] == {'check_map': False}
+
+
+def test_an_early_stopping_probe_agrees_with_the_full_probe():
+    """Stopping at the first graspable view gives the same verdict as probing every view, and stops right there."""
+    base = {'probe': 'lattice', 'scene': 'tabletop', 'tier': 1, 'target': 'mug', 'seed': rollout_seed(0, 'tabletop', 1, 0),
+            'index': 0, 'oracle': 'dexnet3', 'sensing': 'ideal', 'detector': 'ground_truth', 'stride': 40}
+    full = probe_lattice(base)
+    early = probe_lattice({**base, 'stop_at_first': True})
+    assert full['views'] == early['views'] > 0
+    assert early['solvable'] == (full['graspable'] > 0)
+    if early['solvable']:
+        assert early['views_probed'] == early['first_graspable_view'] + 1 <= early['views']
+    else:
+        assert early['views_probed'] == early['views'] and early['first_graspable_view'] is None
+
+
+def _cli(*argv: str, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, '-m', 'sim_bridge.bench.cli', 'solvable', *argv], cwd=cwd,
+                          capture_output=True, text=True, timeout=600)
+
+
+def test_solvable_cli_probes_a_runs_misses_and_writes_its_table(tmp_path):
+    run = tmp_path / 'run'
+    run.mkdir()
+    records = [_record(0, True), _record(1, False)]
+    (run / 'results.json').write_text(json.dumps({'rollouts': records, 'summary': {'oracle': 'dexnet3'}}))
+    proc = _cli(str(run), '--stride', '60', '--jobs', '0', cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads((run / 'solvable.json').read_text())
+    (probe,) = out['probes']
+    assert probe['index'] == 1 and isinstance(probe['solvable'], bool)
+    (row,) = out['configs']
+    assert row['probed'] == 1 and row['unsolvable'] == (0 if probe['solvable'] else 1)
+    assert '| Mug | Tabletop | 1 | 50 % (1/2) | 1 | 1 |' in (run / 'solvable.md').read_text()
+    assert json.loads(proc.stdout.strip().splitlines()[-1])['misses'] == 1
+
+
+@pytest.mark.parametrize('argv, needle', [
+    (['{run}', '--stride', '0'], '--stride must be >= 1'),
+    (['{missing}'], 'no results.json'),
+    (['{run}', '--policy', 'nbv'], 'holds no nbv rollouts'),
+    (['{file_run}'], 'scene-file run'),
+])
+def test_solvable_cli_bad_arguments_exit_2_with_one_line(tmp_path, argv, needle):
+    run, file_run = tmp_path / 'run', tmp_path / 'file_run'
+    for d, extra in ((run, {}), (file_run, {'scene_file': 'my.yaml'})):
+        d.mkdir()
+        (d / 'results.json').write_text(json.dumps({'rollouts': [_record(0, False)], 'summary': extra}))
+    argv = [a.format(run=run, missing=tmp_path / 'missing', file_run=file_run) for a in argv]
+    proc = _cli(*argv, cwd=tmp_path)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1 and needle in lines[0], proc.stderr
+    assert not (run / 'solvable.json').exists()
