@@ -1,7 +1,7 @@
 """`avplug-bench grasp`: suction grasp planning on a 640x480 frame with 1000 candidates.
 
-The frame comes from ``sim_bridge.world.SimWorld`` (tabletop scene, tier, seed) when that module is importable, else
-from ``SyntheticScene``: a small open3d RaycastingScene (worksurface, red bulb, distractors) rendered here. The
+The frame comes from ``sim_bridge.world.SimWorld`` (tabletop scene, tier, seed; a view from which the planner finds
+a grasp, see ``_frame``) when that module is importable, else from ``SyntheticScene``: a small open3d RaycastingScene (worksurface, red bulb, distractors) rendered here. The
 planner is warmed up once (numba compile / cache load), then timed ``--repeats`` times on the same frame with the same
 seed. Last stdout line: ``{"plan_ms_median": ..., "candidates": 1000, ...}``.
 
@@ -136,7 +136,16 @@ def tabletop_scene() -> SyntheticScene:
     return s
 
 
-def _frame(args) -> tuple[RGBDFrame, str]:
+VIEWS_TRIED = 64  # seeded camera positions on V tried for the SimWorld frame
+MIN_TARGET_PX = 1500  # a frame "shows the target well" from this many target pixels
+
+
+def _frame(args, finds_grasp=None) -> tuple[RGBDFrame, str]:
+    """The timed frame: from SimWorld (tabletop, ``--tier``, ``--seed``), the first of ``VIEWS_TRIED`` seeded views
+    of V that look at the target's centre, show at least ``MIN_TARGET_PX`` target pixels and from which
+    ``finds_grasp(frame)`` holds (the cloud planner finds a grasp: then candidates pass the normal-angle test and
+    reach the sweep and lift checks, the work the timing is about; a frame where nearly every candidate fails at the
+    angle test times only that); else the view showing the most target; else the synthetic open3d frame."""
     try:
         from sim_bridge.world import SceneConfig, SimWorld  # noqa: WPS433 (optional: written in parallel)
     except ImportError:
@@ -146,20 +155,27 @@ def _frame(args) -> tuple[RGBDFrame, str]:
 
         world = SimWorld(SceneConfig(scene='tabletop', tier=args.tier, seed=args.seed))
         try:
-            # the first of 32 seeded views that shows the target well (>= 1500 px), else the best of them
+            pose = world.object_poses()[world.target_name]
+            centre_m = pose[:3, :3] @ world.target_mesh.centroid + pose[:3, 3]
             rng = np.random.default_rng(args.seed)
-            best = None
-            for p in world.sphere.sample_positions(rng, 32):
-                frame = world.render(View.from_arrays(p, (0.0, 0.0, 0.0)))
+            best, chosen = None, None
+            for p in world.sphere.sample_positions(rng, VIEWS_TRIED):
+                frame = world.render(View.from_arrays(p, centre_m))
                 visible = int(frame.target_mask_gt.sum())
                 if best is None or visible > int(best.target_mask_gt.sum()):
                     best = frame
-                if visible >= 1500:
+                if visible >= MIN_TARGET_PX and (finds_grasp is None or finds_grasp(frame)):
+                    chosen = frame
                     break
         finally:
             world.close()
+        source = f'SimWorld tabletop tier {args.tier} seed {args.seed}'
+        if chosen is not None:
+            return chosen, source
         if best is not None and best.target_mask_gt.any():
-            return best, f'SimWorld tabletop tier {args.tier} seed {args.seed}'
+            print(f'no view of {VIEWS_TRIED} offers a grasp; timing the one that shows the most target',
+                  file=sys.stderr)
+            return best, source + ' (no grasp from any view tried)'
         print('no SimWorld view shows the target; falling back to the synthetic frame', file=sys.stderr)
     T = look_at_pose(np.array([0.12, -0.05, 0.45]), np.array([0.0, 0.0, 0.03]))
     return tabletop_scene().render(T), 'synthetic open3d tabletop'
@@ -198,7 +214,12 @@ def main(args) -> int:
     if args.candidates < 1 or args.repeats < 1:
         print('avplug-bench grasp: --candidates and --repeats must be >= 1', file=sys.stderr)
         return 2
-    frame, source = _frame(args)
+    def finds_grasp(frame) -> bool:
+        probe = SuctionGraspPlanner(SuctionGraspParams(num_candidates=args.candidates))
+        return probe.plan(frame.depth_m, frame.target_mask_gt, frame.intrinsics, frame.T_world_camera,
+                          np.random.default_rng(args.seed)).status == 'ok'
+
+    frame, source = _frame(args, finds_grasp)
     mask = frame.target_mask_gt
     h, w = frame.depth_m.shape
     print(f'frame: {source}, {w}x{h}, target pixels {int(mask.sum())}')
