@@ -39,21 +39,20 @@ def test_miss_probes_take_only_the_policys_misses_with_the_runs_settings():
     assert probe['index'] == 1 and probe['seed'] == records[1]['seed'] and probe['stop_at_first']
     assert (probe['oracle'], probe['sensing'], probe['detector'], probe['stride']) == ('planarity', 'realistic',
                                                                                        'hsv', 3)
-    assert probe['grasp_params'] == {'check_map': False}
+    assert probe['grasp_params'] == {'check_map': False} and probe['arm'] == 'floating'
 
 
 def test_an_early_stopping_probe_agrees_with_the_full_probe():
-    """Stopping at the first graspable view gives the same verdict as probing every view, and stops right there."""
+    """Stopping at the first graspable view stops right there, and finds a view only where the full probe finds one
+    (it may find none where the only graspable views are out of the camera's reach)."""
     base = {'probe': 'lattice', 'scene': 'tabletop', 'tier': 1, 'target': 'mug', 'seed': rollout_seed(0, 'tabletop', 1, 0),
             'index': 0, 'oracle': 'dexnet3', 'sensing': 'ideal', 'detector': 'ground_truth', 'stride': 40}
     full = probe_lattice(base)
     early = probe_lattice({**base, 'stop_at_first': True})
     assert full['views'] == early['views'] > 0
-    assert early['solvable'] == (full['graspable'] > 0)
-    if early['solvable']:
-        assert early['views_probed'] == early['first_graspable_view'] + 1 <= early['views']
-    else:
-        assert early['views_probed'] == early['views'] and early['first_graspable_view'] is None
+    assert full['graspable'] > 0 and early['solvable']  # this scene: the mug in view from some lattice views
+    assert early['views_probed'] == early['first_graspable_view'] + 1 <= early['views']
+    assert 0 <= early['views_refused'] < early['views_probed']
 
 
 def _cli(*argv: str, cwd: Path) -> subprocess.CompletedProcess:
@@ -93,3 +92,13 @@ def test_solvable_cli_bad_arguments_exit_2_with_one_line(tmp_path, argv, needle)
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode == 2 and len(lines) == 1 and needle in lines[0], proc.stderr
     assert not (run / 'solvable.json').exists()
+
+
+def test_a_scene_no_lattice_view_solves_is_probed_to_the_end():
+    """The mug on counter tier 3, rollout #4 (seed 0): it stands with no sealable face toward the slice of V under the
+    cabinet (all 259 lattice views probed once, none graspable); every 10th view here, none graspable either."""
+    early = probe_lattice({'probe': 'lattice', 'stop_at_first': True, 'stride': 10, 'scene': 'counter', 'tier': 3,
+                           'target': 'mug', 'seed': rollout_seed(0, 'counter', 3, 4), 'index': 4, 'oracle': 'dexnet3',
+                           'sensing': 'ideal', 'detector': 'ground_truth'})
+    assert early['solvable'] is False and early['first_graspable_view'] is None
+    assert early['views_probed'] == early['views'] == 26

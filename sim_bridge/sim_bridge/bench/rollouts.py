@@ -259,8 +259,9 @@ def probe_lattice(probe: dict) -> dict:
     oracle as an episode's first grasp plan from that view would (``inprocess.first_frame_judge``: the rollouts'
     detector and planner settings, the map of that one frame); the result has ``graspable_fraction`` (or
     ``failure``). With ``stop_at_first`` (``avplug-bench solvable``) it stops at the first graspable view, in the
-    lattice's raster order, and has instead ``solvable`` (some view is graspable), ``first_graspable_view`` (its
-    position in the probed list, or None) and ``views_probed``."""
+    lattice's raster order, and has instead ``solvable`` (some view the camera can move to is graspable; with
+    ``arm: fetch`` the IK must reach it), ``first_graspable_view`` (its position in the probed list, or None),
+    ``views_probed`` and ``views_refused``."""
     from avplug_nodes.core.grid_search import GridSearchPlanner
     from sim_bridge.grasp_oracle import SimGraspOracle
     from sim_bridge.inprocess import RolloutConfig, first_frame_judge
@@ -270,7 +271,7 @@ def probe_lattice(probe: dict) -> dict:
     t0 = time.perf_counter()
     out = dict(probe)
     world = SimWorld(SceneConfig(probe['scene'], probe['tier'], probe['seed'], sensing=probe.get('sensing', 'ideal'),
-                                 target=probe.get('target', DEFAULT_TARGET)))
+                                 target=probe.get('target', DEFAULT_TARGET), arm_mode=probe.get('arm', 'floating')))
     try:
         if not world.scene.settled:
             out['failure'] = 'scene did not settle'
@@ -282,10 +283,18 @@ def probe_lattice(probe: dict) -> dict:
                             sensing=sensing, detector=probe.get('detector', 'ground_truth'))
         judge = first_frame_judge(oracle, cfg)
         views = GridSearchPlanner(world.sphere).grid_views()[::int(probe.get('stride', PROBE_STRIDE))]
-        if probe.get('stop_at_first'):
-            first = next((i for i, v in enumerate(views) if judge(world.render(v))), None)
+        if probe.get('stop_at_first'):  # only views the camera can take count: free of the scene, reachable
+            refused = []                   # by the run's arm (``SimWorld.move_to``)
+
+            def reachable(i: int, v) -> bool:
+                if not world.move_to(v).ok:
+                    refused.append(i)
+                    return False
+                return True
+
+            first = next((i for i, v in enumerate(views) if reachable(i, v) and judge(world.render(v))), None)
             out.update(views=len(views), solvable=first is not None, first_graspable_view=first,
-                       views_probed=len(views) if first is None else first + 1)
+                       views_probed=len(views) if first is None else first + 1, views_refused=len(refused))
         else:
             graspable = [judge(world.render(v)) for v in views]
             out.update(views=len(views), graspable=int(sum(graspable)),

@@ -6,7 +6,7 @@ from the slice of V under the cabinet). Success rates mix the two. For every rol
 AVPLUG) in DIR's ``results.json`` (or ``.gz``) that did not extract the target, this renders the scene's GridSearch
 lattice views in raster order at ``--stride`` (default 1: every view) and asks the run's own oracle, as the
 difficulty probe does (``rollouts.probe_lattice``: an episode's first grasp plan from that view), stopping at the
-first graspable view. A miss with no graspable view is *unsolvable on the lattice*. A rollout that extracted its
+first graspable view; a view the camera cannot take (in collision, or out of the run's arm's reach) does not count. A miss with no graspable view is *unsolvable on the lattice*. A rollout that extracted its
 target is solvable by definition, so
 
     extracted of solvable = extracted / (rollouts - unsolvable misses).
@@ -62,6 +62,7 @@ def miss_probes(records: Sequence[dict], summary: dict, policy: str, stride: int
                        'oracle': r.get('oracle') or summary.get('oracle') or 'dexnet3',
                        'sensing': r.get('sensing') or summary.get('sensing') or 'ideal',
                        'detector': r.get('detector') or summary.get('detector') or 'ground_truth',
+                       'arm': r.get('arm') or summary.get('arm') or 'floating',
                        'grasp_params': dict(r.get('grasp_params') or summary.get('grasp_params') or {}),
                        'miss_failure': r.get('failure')})
     return probes
