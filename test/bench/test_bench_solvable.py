@@ -102,3 +102,33 @@ def test_a_scene_no_lattice_view_solves_is_probed_to_the_end():
                            'sensing': 'ideal', 'detector': 'ground_truth'})
     assert early['solvable'] is False and early['first_graspable_view'] is None
     assert early['views_probed'] == early['views'] == 26
+
+
+def test_solvable_stopped_mid_probe_writes_what_it_probed_and_exits_0(tmp_path):
+    """SIGTERM while a worker probes (it has a child process: the pool is running): exit 0, solvable.json and .md
+    written, marked interrupted, the unfinished probe left out."""
+    import os
+    import signal
+    import time
+
+    from ros_helpers import console_script, default_signals
+
+    run = tmp_path / 'run'
+    run.mkdir()
+    records = [_record(4, False, tier=3, scene='counter'), _record(14, False, tier=3, scene='counter')]
+    (run / 'results.json').write_text(json.dumps({'rollouts': records, 'summary': {'oracle': 'dexnet3'}}))
+    proc = subprocess.Popen([console_script('avplug-bench'), 'solvable', str(run), '--jobs', '1'], cwd=tmp_path,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=default_signals)
+    children = Path(f'/proc/{proc.pid}/task/{proc.pid}/children')
+    deadline = time.monotonic() + 60.0
+    while time.monotonic() < deadline and proc.poll() is None and not children.read_text().split():
+        time.sleep(0.05)
+    assert proc.poll() is None, proc.communicate()
+    os.kill(proc.pid, signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err[-4000:]
+    out = json.loads((run / 'solvable.json').read_text())
+    assert out['summary']['interrupted'] == 'SIGTERM' and out['summary']['misses'] == 2
+    assert len(out['probes']) < 2 and all(p.get('solvable') is not None for p in out['probes'])
+    assert 'Interrupted by SIGTERM.' in (run / 'solvable.md').read_text()
+    assert not list(run.glob('.*.tmp'))

@@ -502,6 +502,21 @@ def run_ray(configs: list[dict], address: Optional[str], progress: _Progress, re
         ray.shutdown()
 
 
+def run_keeping_results(run: Callable[[], object], progress: _Progress) -> Optional[str]:
+    """Run ``run()`` (``run_local`` / ``run_ray``, which fill their slots as tasks finish) so that a Ctrl-C or SIGTERM
+    stops it and keeps what was done; returns the name of the signal that stopped it, or None. Call it inside
+    ``shutdown.deferred()``, so that writing the results afterwards is never cut short."""
+    try:
+        with shutdown.unwinding():  # Ctrl-C / SIGTERM raises here
+            run()
+    except shutdown.ShutdownRequested as stop:
+        shutdown.STATE.acknowledged = True  # first, and no call (shutdown._State): no re-raise while writing
+        return signal.Signals(stop.signum).name
+    finally:
+        progress.close()
+    return None
+
+
 # --- the sub-command ---------------------------------------------------------------------------------------------
 
 def _fail(message: str) -> int:
@@ -564,19 +579,10 @@ def main(args: argparse.Namespace) -> int:
     tasks = groups + build_probes(args)
     progress = _Progress(len(configs) + len(tasks) - len(groups))
     slots: list[Optional[list]] = [None] * len(tasks)
-    interrupted = None
     with shutdown.deferred():  # writing the results is never cut short
-        try:
-            with shutdown.unwinding():  # Ctrl-C / SIGTERM raises here: keep and write what was done
-                if args.backend == 'ray':
-                    run_ray(tasks, args.address, progress, slots)
-                else:
-                    run_local(tasks, args.jobs, progress, slots)
-        except shutdown.ShutdownRequested as stop:
-            shutdown.STATE.acknowledged = True  # first, and no call (shutdown._State): no re-raise while writing
-            interrupted = signal.Signals(stop.signum).name
-        finally:
-            progress.close()
+        interrupted = run_keeping_results(
+            (lambda: run_ray(tasks, args.address, progress, slots)) if args.backend == 'ray'
+            else (lambda: run_local(tasks, args.jobs, progress, slots)), progress)
         by_config: list[Optional[dict]] = [None] * len(configs)  # records back in config (table) order
         for task, results in zip(groups, slots):
             for slot, record in zip(task['slots'], results or []):

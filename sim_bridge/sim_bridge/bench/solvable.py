@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
 import sys
 import time
 from pathlib import Path
@@ -127,7 +126,7 @@ def _fail(message: str) -> int:
 
 def main(args: argparse.Namespace) -> int:
     from sim_bridge.bench.report_table import load_results
-    from sim_bridge.bench.rollouts import _Progress, run_local
+    from sim_bridge.bench.rollouts import _Progress, run_keeping_results, run_local
 
     if args.stride < 1:
         return _fail(f'--stride must be >= 1, got {args.stride}')
@@ -149,16 +148,8 @@ def main(args: argparse.Namespace) -> int:
     tasks = miss_probes(records, summary, args.policy, args.stride)
     progress = _Progress(len(tasks), label='avplug-bench solvable', missed='unsolvable')
     slots: list[Optional[list]] = [None] * len(tasks)
-    interrupted = None
     with shutdown.deferred():  # writing the results is never cut short
-        try:
-            with shutdown.unwinding():
-                run_local(tasks, args.jobs, progress, slots)
-        except shutdown.ShutdownRequested as stop:
-            shutdown.STATE.acknowledged = True
-            interrupted = signal.Signals(stop.signum).name
-        finally:
-            progress.close()
+        interrupted = run_keeping_results(lambda: run_local(tasks, args.jobs, progress, slots), progress)
         probes = [p for results in slots if results for p in results]
         rows = tabulate(records, probes, args.policy)
         out_summary = {'policy': args.policy, 'stride': args.stride, 'misses': len(tasks), 'probed': len(probes),
