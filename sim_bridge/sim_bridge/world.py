@@ -152,6 +152,12 @@ class SimWorld:
         """name -> 4x4 T_world_object of every object (the target included)."""
         return self.scene.object_poses()
 
+    def target_centre_m(self) -> np.ndarray:
+        """The target mesh's centroid in the world frame (metres), in the target's current pose: where a camera
+        that knows the truth would look (benchmark probes only; the planners never see it)."""
+        pose = self.object_poses()[self.target_name]
+        return pose[:3, :3] @ self.scene.target.mesh.centroid + pose[:3, 3]
+
     def scene_meshes(self) -> list[tuple[str, trimesh.Trimesh, tuple[int, int, int], bool]]:
         """(name, world-frame mesh, RGB, is_target) of every fixed body and object, in their current poses."""
         out = [(b.name, b.mesh_world, b.color_rgb, False) for b in self.scene.static_bodies]

@@ -52,7 +52,7 @@ def test_an_early_stopping_probe_agrees_with_the_full_probe():
     assert full['views'] == early['views'] > 0
     assert full['graspable'] > 0 and early['solvable']  # this scene: the mug in view from some lattice views
     assert early['views_probed'] == early['first_graspable_view'] + 1 <= early['views']
-    assert 0 <= early['views_refused'] < early['views_probed']
+    assert 0 <= early['poses_refused'] < 2 * early['views_probed']
 
 
 def _cli(*argv: str, cwd: Path) -> subprocess.CompletedProcess:

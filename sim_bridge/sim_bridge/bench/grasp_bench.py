@@ -155,8 +155,7 @@ def _frame(args, finds_grasp=None) -> tuple[RGBDFrame, str]:
 
         world = SimWorld(SceneConfig(scene='tabletop', tier=args.tier, seed=args.seed))
         try:
-            pose = world.object_poses()[world.target_name]
-            centre_m = pose[:3, :3] @ world.target_mesh.centroid + pose[:3, 3]
+            centre_m = world.target_centre_m()
             rng = np.random.default_rng(args.seed)
             best, chosen = None, None
             for p in world.sphere.sample_positions(rng, VIEWS_TRIED):

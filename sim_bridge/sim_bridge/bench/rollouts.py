@@ -259,10 +259,12 @@ def probe_lattice(probe: dict) -> dict:
     oracle as an episode's first grasp plan from that view would (``inprocess.first_frame_judge``: the rollouts'
     detector and planner settings, the map of that one frame); the result has ``graspable_fraction`` (or
     ``failure``). With ``stop_at_first`` (``avplug-bench solvable``) it stops at the first graspable view, in the
-    lattice's raster order, and has instead ``solvable`` (some view the camera can move to is graspable; with
-    ``arm: fetch`` the IK must reach it), ``first_graspable_view`` (its position in the probed list, or None),
-    ``views_probed`` and ``views_refused``."""
+    lattice's raster order, trying each lattice position looking at the worksurface centre and then at the target's
+    true centre, and has instead ``solvable`` (from some position a pose the camera can take is graspable; with
+    ``arm: fetch`` the IK must reach it), ``first_graspable_view`` (the position's index in the probed list, or
+    None), ``views_probed`` (positions) and ``poses_refused``."""
     from avplug_nodes.core.grid_search import GridSearchPlanner
+    from avplug_nodes.core.sphere import View
     from sim_bridge.grasp_oracle import SimGraspOracle
     from sim_bridge.inprocess import RolloutConfig, first_frame_judge
     from sim_bridge.robot_side import robot_grasp_params
@@ -283,18 +285,25 @@ def probe_lattice(probe: dict) -> dict:
                             sensing=sensing, detector=probe.get('detector', 'ground_truth'))
         judge = first_frame_judge(oracle, cfg)
         views = GridSearchPlanner(world.sphere).grid_views()[::int(probe.get('stride', PROBE_STRIDE))]
-        if probe.get('stop_at_first'):  # only views the camera can take count: free of the scene, reachable
-            refused = []                   # by the run's arm (``SimWorld.move_to``)
+        if probe.get('stop_at_first'):
+            # each lattice position twice: looking at the worksurface centre (GridSearch's view), then at the
+            # target's true centre (the best a policy that aims at the target could do from there); only poses the
+            # camera can take count: free of the scene, reachable by the run's arm (``SimWorld.move_to``)
+            centre_m = world.target_centre_m()
+            refused = 0
 
-            def reachable(i: int, v) -> bool:
-                if not world.move_to(v).ok:
-                    refused.append(i)
-                    return False
-                return True
+            def graspable_from(v) -> bool:
+                nonlocal refused
+                for pose in (v, View.from_arrays(v.p, centre_m)):
+                    if not world.move_to(pose).ok:
+                        refused += 1
+                    elif judge(world.render(pose)):
+                        return True
+                return False
 
-            first = next((i for i, v in enumerate(views) if reachable(i, v) and judge(world.render(v))), None)
+            first = next((i for i, v in enumerate(views) if graspable_from(v)), None)
             out.update(views=len(views), solvable=first is not None, first_graspable_view=first,
-                       views_probed=len(views) if first is None else first + 1, views_refused=len(refused))
+                       views_probed=len(views) if first is None else first + 1, poses_refused=refused)
         else:
             graspable = [judge(world.render(v)) for v in views]
             out.update(views=len(views), graspable=int(sum(graspable)),

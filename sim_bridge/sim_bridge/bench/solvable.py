@@ -3,18 +3,21 @@
 A rollout that did not extract its target either chose badly or met a scene where, at the scene's start state, the
 target is graspable from no view of V at all (a mug on the counter that stands with every sealable face turned away
 from the slice of V under the cabinet). Success rates mix the two. For every rollout of ``--policy`` (default
-AVPLUG) in DIR's ``results.json`` (or ``.gz``) that did not extract the target, this renders the scene's GridSearch
-lattice views in raster order at ``--stride`` (default 1: every view) and asks the run's own oracle, as the
-difficulty probe does (``rollouts.probe_lattice``: an episode's first grasp plan from that view), stopping at the
-first graspable view; a view the camera cannot take (in collision, or out of the run's arm's reach) does not count. A miss with no graspable view is *unsolvable on the lattice*. A rollout that extracted its
-target is solvable by definition, so
+AVPLUG) in DIR's ``results.json`` (or ``.gz``) that did not extract the target, this rebuilds the scene and goes
+through the GridSearch lattice's camera positions in raster order at ``--stride`` (default 1: every position), each
+twice: looking at the worksurface centre (GridSearch's view) and looking at the target's true centre (what a policy
+that aims its camera at the target could do best from there). From each pose the camera can take (free of the scene,
+reachable by the run's arm) it asks the run's own judge, as the difficulty probe does (``rollouts.probe_lattice``: an
+episode's first grasp plan from that frame), and stops at the first graspable pose. A miss with none is *unsolvable
+on the lattice*. A rollout that extracted its target is solvable by definition, so
 
     extracted of solvable = extracted / (rollouts - unsolvable misses).
 
-The lattice is a sample of V (212 tabletop / 259 counter views at stride 1, the views GridSearch visits); a policy
-whose views lie between lattice points could still find a grasp there, so "unsolvable" means "on the lattice". Only
-scenes the run built from the tiers are probed (a scene-file run is refused). The probes run in the benchmark's
-worker pool (``--jobs``); a stop (Ctrl-C / SIGTERM) writes what was probed.
+The lattice is a 5-degree sample of V (630 tabletop / 259 counter positions); a policy whose views lie between
+lattice points, or aim elsewhere, could still find a grasp, and a noisy sensor's judgement is of one frame per pose,
+so "unsolvable" is evidence, not proof. Only scenes the run built from the tiers are probed (a scene-file run is
+refused). The probes run in the benchmark's worker pool (``--jobs``); a stop (Ctrl-C / SIGTERM) writes what was
+probed.
 
 Writes DIR/solvable.json (``{"probes": [...], "configs": [...], "summary": {...}}``) and DIR/solvable.md, and prints
 the table and, as its last stdout line, a JSON summary.
@@ -31,7 +34,7 @@ from typing import Optional, Sequence
 
 from avplug_nodes import shutdown
 
-SOLVABLE_STRIDE = 1  # every lattice view: a miss is called unsolvable only if GridSearch's whole lattice fails
+SOLVABLE_STRIDE = 1  # every lattice position: a miss is called unsolvable only if the whole lattice fails
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
