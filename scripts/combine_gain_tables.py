@@ -13,7 +13,8 @@ error, since the table would count it twice.
 ``--compact``: one row per (target, scene, tier): AVPLUG's median steps with / without the gain (p: the gain takes
 fewer), each baseline's median steps with its p-value against AVPLUG with the gain, extraction success and median
 travel with / without, and "travels more": the paired one-sided Wilcoxon p-value that the gain travels farther (the
-rollouts where both found a grasp; issue 14's "travel no worse": a small p would say the gain costs travel).
+rollouts where both found a grasp; issue 14's "travel no worse": a small p would say the gain costs travel), and,
+where a gain-on run folder holds ``solvable.json`` (``avplug-bench solvable DIR``), "extracted of solvable".
 """
 from __future__ import annotations
 
@@ -24,6 +25,7 @@ from typing import Optional
 
 from sim_bridge.bench.report_table import (format_table, load_results, summarize, target_label, target_of,
                                            wilcoxon_less)
+from sim_bridge.bench.solvable import extracted_of_solvable_text
 
 
 def _f(v, d=1):
@@ -50,16 +52,18 @@ def travel_more_p(records: list[dict]) -> dict:
     return out
 
 
-def compact_table(rows: list[dict], travel_p: Optional[dict] = None) -> str:
+def compact_table(rows: list[dict], travel_p: Optional[dict] = None, solvable: Optional[dict] = None) -> str:
     """One line per (target, scene, tier) from ``summarize`` rows (module docstring); ``travel_p``: from
-    ``travel_more_p``."""
+    ``travel_more_p``; ``solvable``: (target, scene, tier) -> an ``avplug-bench solvable`` row of the gain-on AVPLUG
+    run, which adds the column "extracted of solvable" (its misses no lattice view can solve left out)."""
     travel_p = travel_p or {}
     by = {}
     for r in rows:
         by.setdefault((r['target'], r['scene'], r['tier']), {})[r['policy']] = r
     out = ['| Target | Scene | Tier | AVPLUG steps: gain / off (p) | GridSearch (p) | Random (p) | NBV (p) | '
-           'extracted: gain / off | travel [m]: gain / off | travels more (p) |',
-           '|---|---|---|---:|---:|---:|---:|---:|---:|---:|']
+           'extracted: gain / off | travel [m]: gain / off | travels more (p) |' + (
+               ' extracted of solvable: gain |' if solvable else ''),
+           '|---|---|---|---:|---:|---:|---:|---:|---:|---:|' + ('---:|' if solvable else '')]
     for (target, scene, tier), pol in by.items():
         on, off = pol.get('avplug'), pol.get('avplug_no_gain')
 
@@ -74,8 +78,23 @@ def compact_table(rows: list[dict], travel_p: Optional[dict] = None) -> str:
         out.append(f"| {target_label(target)} | {scene.capitalize()} | {tier} | "
                    f"{both('steps_median', _f)}{gain_p} | {base('gridsearch')} | {base('random')} | {base('nbv')} | "
                    f"{both('success_rate', lambda v: f'{100 * v:.0f} %')} | "
-                   f"{both('distance_median_m', lambda v: _f(v, 2))} | {_p(travel_p.get((target, scene, tier)))} |")
+                   f"{both('distance_median_m', lambda v: _f(v, 2))} | {_p(travel_p.get((target, scene, tier)))} |"
+                   + (f" {extracted_of_solvable_text(solvable.get((target, scene, tier)))} |" if solvable else ''))
     return '\n'.join(out)
+
+
+def load_solvable(paths: list[Path]) -> dict:
+    """(target, scene, tier) -> row of each run's ``solvable.json`` (``avplug-bench solvable``) of AVPLUG, if any."""
+    import json
+
+    out = {}
+    for path in paths:
+        f = Path(path) / 'solvable.json'
+        if f.is_file():
+            data = json.loads(f.read_text())
+            if data.get('summary', {}).get('policy', 'avplug') == 'avplug':
+                out.update({(r['target'], r['scene'], int(r['tier'])): r for r in data.get('configs', [])})
+    return out
 
 
 def load(path: Path) -> list[dict]:
@@ -118,7 +137,8 @@ def main(argv=None) -> int:
         return 2
     off = [{**r, 'policy': 'avplug_no_gain'} for r in gain_off if r['policy'] == 'avplug']
     rows = summarize(on + off)
-    text = compact_table(rows, travel_more_p(on + off)) if args.compact else format_table(rows)
+    text = (compact_table(rows, travel_more_p(on + off), load_solvable(args.gain_on)) if args.compact
+            else format_table(rows))
     if args.out:
         args.out.write_text(text + '\n')
     print(text)

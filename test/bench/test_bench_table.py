@@ -239,6 +239,21 @@ def test_bench_gain_off_records_tabulate_beside_the_gain(tmp_path, capsys):
     assert combine.main(['--gain-on', *split, str(tmp_path / 'on'), '--gain-off', str(tmp_path / 'off')]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and str(tmp_path / 'on') in err[0] and 'tier 1' in err[0], err
+    # a gain-on folder with an `avplug-bench solvable` table: the compact table gains "extracted of solvable"
+    from sim_bridge.bench.solvable import tabulate
+
+    misses = [r for r in recs if r['policy'] == 'avplug' and not r['success']]
+    probes = [{**r, 'solvable': i % 2 == 1} for i, r in enumerate(misses)]  # every other miss unsolvable
+    (solv_row,) = tabulate(recs, probes, 'avplug')
+    (tmp_path / 'avplug' / 'solvable.json').write_text(json.dumps({'configs': [solv_row],
+                                                                   'summary': {'policy': 'avplug'}}))
+    assert combine.main(['--gain-on', *split, '--gain-off', str(tmp_path / 'off'), '--compact']) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].endswith('| extracted of solvable: gain |')
+    assert solv_row['unsolvable'] > 0
+    solvable_rollouts = solv_row['rollouts'] - solv_row['unsolvable']
+    (row,) = [ln for ln in lines if ln.startswith('| A19 bulb | Tabletop | 1 |')]
+    assert row.endswith(f"({solv_row['extracted']}/{solvable_rollouts}) |"), row
 
 
 def test_gridsearch_vs_difficulty_script_ranks_harder_scenes_against_more_steps(tmp_path, capsys):

@@ -105,6 +105,13 @@ def tabulate(records: Sequence[dict], probes: Sequence[dict], policy: str) -> li
                                                          if k[1] in SCENE_ORDER else 99, k[1], k[2]))]
 
 
+def extracted_of_solvable_text(row: Optional[dict]) -> str:
+    """'97 % (94/97)' for a ``tabulate`` row, '—' for none or no solvable scene."""
+    if row is None or row.get('extracted_of_solvable') is None:
+        return '—'
+    return f"{100.0 * row['extracted_of_solvable']:.0f} % ({row['extracted']}/{row['rollouts'] - row['unsolvable']})"
+
+
 def format_solvable(rows: Sequence[dict]) -> str:
     """Markdown table of ``tabulate``'s rows."""
     from sim_bridge.bench.report_table import target_label
@@ -114,8 +121,7 @@ def format_solvable(rows: Sequence[dict]) -> str:
              '|---|---|---|---:|---:|---:|---|---:|']
     for r in rows:
         idx = ', '.join(f'#{i}' for i in r['unsolvable_indices'])
-        of = '—' if r['extracted_of_solvable'] is None else (
-            f"{100.0 * r['extracted_of_solvable']:.0f} % ({r['extracted']}/{r['rollouts'] - r['unsolvable']})")
+        of = extracted_of_solvable_text(r)
         lines.append(f"| {target_label(r['target'])} | {r['scene'].capitalize()} | {r['tier']} "
                      f"| {100.0 * r['extracted'] / max(1, r['rollouts']):.0f} % ({r['extracted']}/{r['rollouts']}) "
                      f"| {r['misses']} | {r['probed']} | {r['unsolvable']}{f' ({idx})' if idx else ''} | {of} |")
