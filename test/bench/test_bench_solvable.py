@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from sim_bridge.bench import solvable
-from sim_bridge.bench.rollouts import probe_lattice, rollout_seed
+from sim_bridge.bench.rollouts import aim_through, probe_lattice, rollout_seed
 
 
 def _record(index: int, success: bool, policy: str = 'avplug', tier: int = 1, scene: str = 'tabletop') -> dict:
@@ -102,6 +102,24 @@ def test_a_scene_no_lattice_view_solves_is_probed_to_the_end():
                            'sensing': 'ideal', 'detector': 'ground_truth'})
     assert early['solvable'] is False and early['first_graspable_view'] is None
     assert early['views_probed'] == early['views'] == 26
+    assert early['poses_refused'] == 0  # both aims taken from every position: each pose was judged
+
+
+def test_aim_through_puts_the_point_on_the_optical_axis_with_the_look_at_on_the_worksurface():
+    import numpy as np
+
+    from avplug_nodes.core.sphere import SCENE_SPHERES
+
+    sphere = SCENE_SPHERES['counter']
+    camera = sphere.position(np.array([70.0]), np.array([30.0]))[0]
+    point = np.array([0.08, -0.05, 0.05])
+    c = aim_through(camera, point, sphere)
+    assert c[2] == 0.0 and bool(sphere.on_worksurface(c))
+    axis, to_point = c - camera, point - camera
+    assert np.linalg.norm(np.cross(axis / np.linalg.norm(axis), to_point / np.linalg.norm(to_point))) < 1e-9
+    # a camera level with the point (the line never meets the plane ahead): the point below it
+    low = np.array([0.6, 0.0, 0.05])
+    assert np.allclose(aim_through(low, point, sphere), [0.08, -0.05, 0.0])
 
 
 def test_solvable_stopped_mid_probe_writes_what_it_probed_and_exits_0(tmp_path):

@@ -254,6 +254,19 @@ def build_probes(args: argparse.Namespace) -> list[dict]:
             for i in range(min(args.probe_scenes, args.rollouts))]
 
 
+def aim_through(camera_m: np.ndarray, point_m: np.ndarray, sphere) -> np.ndarray:
+    """The look-at point on the worksurface (z = 0: views look at the support plane, ``SimWorld.check_view``) whose
+    optical axis from ``camera_m`` passes through ``point_m``; where that line meets the plane off the worksurface,
+    or not in front of the camera, the point below ``point_m`` (world frame, metres)."""
+    d = np.asarray(point_m, dtype=np.float64) - camera_m
+    below = np.array([point_m[0], point_m[1], 0.0])
+    if d[2] >= -1e-9:
+        return below
+    c = camera_m + (-camera_m[2] / d[2]) * d
+    c[2] = 0.0
+    return c if bool(sphere.on_worksurface(c)) else below
+
+
 def probe_lattice(probe: dict) -> dict:
     """Render every ``stride``-th (default ``PROBE_STRIDE``) GridSearch lattice view of the probe's scene and ask the
     oracle as an episode's first grasp plan from that view would (``inprocess.first_frame_judge``: the rollouts'
@@ -294,7 +307,7 @@ def probe_lattice(probe: dict) -> dict:
 
             def graspable_from(v) -> bool:
                 nonlocal refused
-                for pose in (v, View.from_arrays(v.p, centre_m)):
+                for pose in (v, View.from_arrays(v.p, aim_through(v.p, centre_m, world.sphere))):
                     if not world.move_to(pose).ok:
                         refused += 1
                     elif judge(world.render(pose)):
