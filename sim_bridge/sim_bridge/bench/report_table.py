@@ -77,13 +77,19 @@ def _iqr(values: Sequence[float]) -> Optional[float]:
     return float(q75 - q25)
 
 
+def config_rank(config: tuple) -> tuple:
+    """Sort key of a (target, scene, tier) configuration: table order (targets, then scenes as TARGET_ORDER and
+    SCENE_ORDER list them, unknown ones after by name, then tier)."""
+    target, scene, tier = config
+    scene_rank = SCENE_ORDER.index(scene) if scene in SCENE_ORDER else len(SCENE_ORDER)
+    return (*_target_rank(target), scene_rank, scene, int(tier))
+
+
 def _group_key(record: dict) -> tuple:
     """(target rank, target, scene rank, scene, tier, policy rank, policy): table order."""
-    scene = str(record['scene'])
-    scene_rank = SCENE_ORDER.index(scene) if scene in SCENE_ORDER else len(SCENE_ORDER)
     policy = str(record['policy'])
     policy_rank = POLICY_ORDER.index(policy) if policy in POLICY_ORDER else len(POLICY_ORDER)
-    return (*_target_rank(target_of(record)), scene_rank, scene, int(record['tier']), policy_rank, policy)
+    return (*config_rank((target_of(record), str(record['scene']), record['tier'])), policy_rank, policy)
 
 
 def paired_steps(records: Sequence[dict], scene: str, tier: int, policy: str, max_steps: int,
@@ -176,8 +182,7 @@ def difficulty(records: Iterable[dict], probes: Iterable[dict] = ()) -> list[dic
             fractions.setdefault((target_of(p), p['scene'], int(p['tier'])), []).append(float(p['graspable_fraction']))
     out = []
     keys = sorted(set(starts) | set(fractions),
-                  key=lambda k: (*_target_rank(k[0]), SCENE_ORDER.index(k[1]) if k[1] in SCENE_ORDER else 99, k[1],
-                                 k[2]))
+                  key=config_rank)
     for k in keys:
         vis = list(starts.get(k, {}).values())
         fr = fractions.get(k, [])
@@ -264,8 +269,7 @@ def plot_boxes(records: Sequence[dict], metric: str, path: Path) -> None:
     policies = sorted({str(r['policy']) for r in records},
                       key=lambda p: POLICY_ORDER.index(p) if p in POLICY_ORDER else len(POLICY_ORDER))
     labels = sorted({(target_of(r), str(r['scene']), int(r['tier'])) for r in records},
-                    key=lambda k: (*_target_rank(k[0]), SCENE_ORDER.index(k[1]) if k[1] in SCENE_ORDER else 99, k[1],
-                                   k[2]))
+                    key=config_rank)
     several = len({k[0] for k in labels}) > 1
     fig, axes = plt.subplots(1, max(1, len(policies)), figsize=(5.0 * max(1, len(policies)), 0.5 * len(labels) + 1.5),
                              squeeze=False, sharey=True)

@@ -74,7 +74,7 @@ def tabulate(records: Sequence[dict], probes: Sequence[dict], policy: str) -> li
     """Per (target, scene, tier) of ``policy``'s records: rollouts, extracted, misses, probed (misses with a probe
     that ran), unsolvable (probed misses with no graspable lattice view, and their rollout indices), and
     extracted_of_solvable = extracted / (rollouts - unsolvable)."""
-    from sim_bridge.bench.report_table import SCENE_ORDER, _target_rank, target_of
+    from sim_bridge.bench.report_table import config_rank, target_of
 
     rows: dict[tuple, dict] = {}
     for r in records:
@@ -101,8 +101,7 @@ def tabulate(records: Sequence[dict], probes: Sequence[dict], policy: str) -> li
         row['unsolvable_indices'].sort()
         solvable = row['rollouts'] - row['unsolvable']
         row['extracted_of_solvable'] = row['extracted'] / solvable if solvable else None
-    return [rows[k] for k in sorted(rows, key=lambda k: (*_target_rank(k[0]), SCENE_ORDER.index(k[1])
-                                                         if k[1] in SCENE_ORDER else 99, k[1], k[2]))]
+    return [rows[k] for k in sorted(rows, key=config_rank)]
 
 
 def extracted_of_solvable_text(row: Optional[dict]) -> str:
