@@ -4,7 +4,7 @@
 records are relabelled ``avplug_no_gain`` ("AVPLUG, gain off"), so the p column of every other row is the paired
 one-sided Wilcoxon p-value that AVPLUG *with* the gain needs fewer steps (report_table.summarize).
 
-    .venv/bin/python scripts/combine_gain_tables.py --gain-on DIR [DIR ...] --gain-off DIR [--out table.md] [--compact]
+    .venv/bin/python scripts/combine_gain_tables.py --gain-on DIR [DIR ...] [--gain-off DIR] [--out table.md] [--compact]
 
 ``--gain-on`` takes one run or several on the same scenes and seeds that together hold every policy (AVPLUG with the
 gain, and the baselines run one ``--policy`` at a time); a policy that two of them hold for the same rollout is an
@@ -125,13 +125,14 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--gain-on', required=True, type=Path, nargs='+',
                     help='the gain-on run(s): together every policy, each once per rollout')
-    ap.add_argument('--gain-off', required=True, type=Path)
+    ap.add_argument('--gain-off', type=Path, default=None,
+                    help='the AVPLUG run with the gain off (left out: its columns are empty)')
     ap.add_argument('--out', type=Path, default=None)
     ap.add_argument('--compact', action='store_true', help='one row per configuration')
     args = ap.parse_args(argv)
     try:
         on = load_runs(args.gain_on)
-        gain_off = load(args.gain_off)
+        gain_off = load(args.gain_off) if args.gain_off is not None else []
     except (FileNotFoundError, ValueError) as exc:
         print(f'combine_gain_tables: {exc}', file=sys.stderr)
         return 2

@@ -239,6 +239,10 @@ def test_bench_gain_off_records_tabulate_beside_the_gain(tmp_path, capsys):
     assert combine.main(['--gain-on', *split, str(tmp_path / 'on'), '--gain-off', str(tmp_path / 'off')]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and str(tmp_path / 'on') in err[0] and 'tier 1' in err[0], err
+    # no gain-off run: its columns stay empty
+    assert combine.main(['--gain-on', *split, '--compact']) == 0
+    (row,) = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith('| A19 bulb | Tabletop | 1 |')]
+    assert f"| {on['steps_median']:.1f} / — |" in row, row
     # a gain-on folder with an `avplug-bench solvable` table: the compact table gains "extracted of solvable"
     from sim_bridge.bench.solvable import tabulate
 
