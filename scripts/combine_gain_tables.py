@@ -133,12 +133,13 @@ def main(argv=None) -> int:
     try:
         on = load_runs(args.gain_on)
         gain_off = load(args.gain_off) if args.gain_off is not None else []
-    except (FileNotFoundError, ValueError) as exc:
+        solvable = load_solvable(args.gain_on)
+    except (FileNotFoundError, ValueError) as exc:  # ValueError: a repeated rollout, or unreadable JSON
         print(f'combine_gain_tables: {exc}', file=sys.stderr)
         return 2
     off = [{**r, 'policy': 'avplug_no_gain'} for r in gain_off if r['policy'] == 'avplug']
     rows = summarize(on + off)
-    text = (compact_table(rows, travel_more_p(on + off), load_solvable(args.gain_on)) if args.compact
+    text = (compact_table(rows, travel_more_p(on + off), solvable) if args.compact
             else format_table(rows))
     if args.out:
         args.out.write_text(text + '\n')
