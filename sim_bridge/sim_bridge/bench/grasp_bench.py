@@ -3,7 +3,8 @@
 The frame comes from ``sim_bridge.world.SimWorld`` (tabletop scene, tier, seed; a view from which the planner finds
 a grasp, see ``_frame``) when that module is importable, else from ``SyntheticScene``: a small open3d
 RaycastingScene (worksurface, red bulb, distractors) rendered here. The planner is warmed up once (numba compile /
-cache load), then timed ``--repeats`` times on the same frame with the same seed. Last stdout line: ``{"plan_ms_median": ..., "candidates": 1000, ...}``.
+cache load), then timed ``--repeats`` times on the same frame with the same seed. Last stdout line:
+``{"plan_ms_median": ..., "candidates": 1000, ...}``.
 
 ``SyntheticScene`` is also the renderer of the perception tests: RGB with Lambert + Phong shading (specular
 highlights), depth (optical-frame z, metres, NaN = no return) and the ground-truth target mask.
