@@ -4,7 +4,7 @@
 records are relabelled ``avplug_no_gain`` ("AVPLUG, gain off"), so the p column of every other row is the paired
 one-sided Wilcoxon p-value that AVPLUG *with* the gain needs fewer steps (report_table.summarize).
 
-    .venv/bin/python scripts/combine_gain_tables.py --gain-on DIR [DIR ...] [--gain-off DIR] [--out table.md] [--compact]
+    .venv/bin/python scripts/combine_gain_tables.py --gain-on DIR [DIR ...] [--gain-off DIR] [--out T.md] [--compact]
 
 ``--gain-on`` takes one run or several on the same scenes and seeds that together hold every policy (AVPLUG with the
 gain, and the baselines run one ``--policy`` at a time); a policy that two of them hold for the same rollout is an

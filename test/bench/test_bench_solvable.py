@@ -45,8 +45,8 @@ def test_miss_probes_take_only_the_policys_misses_with_the_runs_settings():
 def test_an_early_stopping_probe_agrees_with_the_full_probe():
     """Stopping at the first graspable view stops right there, and finds a view only where the full probe finds one
     (it may find none where the only graspable views are out of the camera's reach)."""
-    base = {'probe': 'lattice', 'scene': 'tabletop', 'tier': 1, 'target': 'mug', 'seed': rollout_seed(0, 'tabletop', 1, 0),
-            'index': 0, 'oracle': 'dexnet3', 'sensing': 'ideal', 'detector': 'ground_truth', 'stride': 40}
+    base = {'probe': 'lattice', 'scene': 'tabletop', 'tier': 1, 'target': 'mug',
+            'seed': rollout_seed(0, 'tabletop', 1, 0), 'index': 0, 'oracle': 'dexnet3', 'sensing': 'ideal', 'detector': 'ground_truth', 'stride': 40}
     full = probe_lattice(base)
     early = probe_lattice({**base, 'stop_at_first': True})
     assert full['views'] == early['views'] > 0
