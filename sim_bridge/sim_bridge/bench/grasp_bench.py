@@ -214,8 +214,9 @@ def main(args) -> int:
     if args.candidates < 1 or args.repeats < 1:
         print('avplug-bench grasp: --candidates and --repeats must be >= 1', file=sys.stderr)
         return 2
+    probe = SuctionGraspPlanner(SuctionGraspParams(num_candidates=args.candidates))  # one planner for every view
+
     def finds_grasp(frame) -> bool:
-        probe = SuctionGraspPlanner(SuctionGraspParams(num_candidates=args.candidates))
         return probe.plan(frame.depth_m, frame.target_mask_gt, frame.intrinsics, frame.T_world_camera,
                           np.random.default_rng(args.seed)).status == 'ok'
 

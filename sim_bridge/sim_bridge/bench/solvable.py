@@ -144,7 +144,7 @@ def main(args: argparse.Namespace) -> int:
         run = load_results(args.results)
     except FileNotFoundError as exc:
         return _fail(str(exc))
-    except ValueError as exc:  # json.JSONDecodeError, a broken gzip
+    except (ValueError, OSError) as exc:  # json.JSONDecodeError; gzip.BadGzipFile is an OSError
         return _fail(f'{args.results}: unreadable results: {exc}')
     records, summary = list(run.get('rollouts') or []), dict(run.get('summary') or {})
     if summary.get('scene_file') or any(r.get('scene_file') for r in records):
