@@ -30,8 +30,12 @@ venv:
 # reserves a ROS domain of its own. Much of the suite waits on node processes and DDS, so two workers on two cores
 # overlap those waits. TEST_WORKERS=0: one process.
 TEST_WORKERS ?= 2
+# The suite writes bytecode (__pycache__/, git-ignored) even where the shell sets PYTHONDONTWRITEBYTECODE, as this
+# machine's shells do: it starts ~450 interpreters, and each would otherwise compile every project module it imports
+# from source again (0.2-0.4 s of CPU per node start), and each xdist worker would rewrite every test module's
+# asserts again (collection 4 s instead of 8 s).
 test: venv
-	@$(PY) -m pytest test $(if $(filter-out 0,$(TEST_WORKERS)),-n $(TEST_WORKERS) --dist loadgroup --no-loadscope-reorder) $(PYTEST_ARGS); rc=$$?; \
+	@PYTHONDONTWRITEBYTECODE= $(PY) -m pytest test $(if $(filter-out 0,$(TEST_WORKERS)),-n $(TEST_WORKERS) --dist loadgroup --no-loadscope-reorder) $(PYTEST_ARGS); rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests — that is a failure" >&2; exit 1; fi; exit $$rc
 
 demo: venv

@@ -20,7 +20,7 @@ from graph_helpers import (CONTRACT_KEYS, LAUNCHER, NODES, EPISODE_TIMEOUT_S, La
 pytestmark = pytest.mark.integration
 
 TABLETOP_SEED = 0
-COUNTER_SEED = 0
+COUNTER_SEED = 1  # 1 move on the graph (HSV, planarity + map): the whole episode runs under the load test's hog
 GRIDSEARCH_SEED = 5  # 5 views in-process (HSV, planarity + map): a few moves, a short test
 
 
