@@ -77,7 +77,7 @@ def test_solvable_cli_probes_a_runs_misses_and_writes_its_table(tmp_path):
 
 
 @pytest.mark.parametrize('argv, needle', [
-    (['{run}', '--stride', '0'], '--stride must be >= 1'),
+    (['{run}', '--stride', '0'], 'argument --stride: must be >= 1, got 0'),
     (['{missing}'], 'no results.json'),
     (['{run}', '--policy', 'nbv'], 'holds no nbv rollouts'),
     (['{file_run}'], 'scene-file run'),

@@ -173,15 +173,15 @@ def test_bench_box_plots_are_written(tmp_path):
 @pytest.mark.parametrize('argv, needle', [
     (['--scene', 'kitchen'], "invalid choice: 'kitchen'"),
     (['--tier', '4'], "invalid choice: '4'"),
-    (['--rollouts', '0'], '--rollouts must be >= 1'),
-    (['--jobs', '-1'], '--jobs must be >= 0'),
+    (['--rollouts', '0'], 'argument --rollouts: must be >= 1, got 0'),
+    (['--jobs', '-1'], 'argument --jobs: must be >= 0, got -1'),
     (['--rollouts', 'many'], "invalid int value: 'many'"),
     (['--scene-file', '/nonexistent/scene.yaml'], 'is not a readable file'),
     (['--inject-failure', 'x:boom'], '--inject-failure must be'),
     (['--address', 'auto'], '--address needs --backend ray'),
     (['--oracle', 'magic'], "invalid choice: 'magic'"),
     (['--policy', 'teleport'], "invalid choice: 'teleport'"),
-    (['--probe-scenes', '-1'], '--probe-scenes must be >= 0'),
+    (['--probe-scenes', '-1'], 'argument --probe-scenes: must be >= 0, got -1'),
 ])
 def test_bench_rollouts_bad_arguments_exit_with_one_line(argv, needle, tmp_path):
     proc = subprocess.run([*BENCH, 'rollouts', *argv, '--out', str(tmp_path / 'o')],

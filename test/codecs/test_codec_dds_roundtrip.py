@@ -110,7 +110,7 @@ def test_codec_dds_talker_times_out_with_one_line():
 
 
 @pytest.mark.parametrize('executable,args,fragment', [
-    ('avplug-cloud-talker', ['--period-s', '-1'], "argument --period-s: expected a value > 0, got -1"),
+    ('avplug-cloud-talker', ['--period-s', '-1'], "argument --period-s: must be > 0, got -1"),
     ('avplug-cloud-talker', ['--layout', 'weird'], "argument --layout: invalid choice: 'weird'"),
     ('avplug-cloud-listener', ['--timeout-s', 'soon'], 'argument --timeout-s'),
     ('avplug-cloud-listener', ['--bogus'], 'unrecognized arguments: --bogus'),

@@ -46,7 +46,7 @@ from rosbags.typesys import Stores, get_typestore
 from avplug_msgs_py import names
 from avplug_nodes import shutdown
 from avplug_nodes.node_runner import run_node, steady_timer
-from avplug_nodes.tools.cli import OneLineArgumentParser
+from avplug_nodes.tools.cli import OneLineArgumentParser, int_at_least, positive_float
 
 NS_PER_S = 1_000_000_000
 _TYPESTORE = None
@@ -705,33 +705,6 @@ def _info(args) -> int:
 # --- CLI ---------------------------------------------------------------------------------------------------------
 
 
-def _positive(text: str) -> float:
-    v = float(text)
-    if not v > 0:
-        raise argparse.ArgumentTypeError(f'must be > 0, got {text}')
-    return v
-
-
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'expected an integer, got {text!r}') from None
-    if v <= 0:
-        raise argparse.ArgumentTypeError(f'must be > 0, got {text}')
-    return v
-
-
-def _non_negative_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'expected an integer, got {text!r}') from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f'must be >= 0, got {text}')
-    return v
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = OneLineArgumentParser(prog='avplug-bag',
                                    description='rosbag2 (MCAP) record / play / info for the AVPLUG graph')
@@ -741,18 +714,18 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument('--out', required=True, help='bag folder to create (must not exist)')
     rec.add_argument('--topics', nargs='+', default=None,
                      help='topics to record (default: every topic of avplug_msgs_py.names)')
-    rec.add_argument('--duration', type=_positive, default=None, help='stop after S seconds (default: until Ctrl-C)')
-    rec.add_argument('--max-messages', type=_positive_int, default=None, metavar='N',
+    rec.add_argument('--duration', type=positive_float, default=None, help='stop after S seconds (default: until Ctrl-C)')
+    rec.add_argument('--max-messages', type=int_at_least(1), default=None, metavar='N',
                      help='stop after N messages in total (scripted captures)')
     play = sub.add_parser('play', help='republish a bag on the graph')
     play.add_argument('bag')
     play.add_argument('--rate', type=float, default=1.0, help='time scale; 0 = as fast as possible, in order')
     play.add_argument('--topics', nargs='+', default=None)
     play.add_argument('--loop', choices=['yes', 'no'], nargs='?', const='yes', default='no')
-    play.add_argument('--wait-for-subscribers', type=_non_negative_int, default=0, metavar='N',
+    play.add_argument('--wait-for-subscribers', type=int_at_least(0), default=0, metavar='N',
                       help='before playing, wait until N subscriptions (summed over topics, /clock included) '
                            'have matched')
-    play.add_argument('--wait-timeout', type=_positive, default=10.0, metavar='S')
+    play.add_argument('--wait-timeout', type=positive_float, default=10.0, metavar='S')
     play.add_argument('--clock', choices=['yes', 'no'], default='yes',
                       help='publish /clock on the bag timeline for nodes with use_sim_time (default yes)')
     play.add_argument('--linger', type=float, default=0.5, metavar='S',

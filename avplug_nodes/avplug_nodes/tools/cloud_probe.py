@@ -28,6 +28,7 @@ from avplug_msgs_py import names
 from avplug_msgs_py.errors import MessageDecodeError
 from avplug_msgs_py.point_cloud2 import cloud_to_xyz, xyz_to_cloud
 from avplug_msgs_py.stamps import stamp_to_ns
+from avplug_nodes.tools.cli import int_at_least, positive_float
 
 PROBE_STAMP_NS = 1_700_000_000_123_456_789  # fixed, so the decoded header is deterministic too
 
@@ -64,20 +65,6 @@ class _OneLineParser(argparse.ArgumentParser):
         self.exit(2, f'{self.prog}: error: {message}\n')
 
 
-def _positive(text: str) -> float:
-    value = float(text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f'expected a value > 0, got {text}')
-    return value
-
-
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f'expected an integer > 0, got {text}')
-    return value
-
-
 def _qos(kind: str):
     from avplug_msgs_py.qos import RELIABLE_QOS, SENSOR_DATA_QOS
 
@@ -102,13 +89,13 @@ def _talker_parser() -> argparse.ArgumentParser:
     p.add_argument('--topic', default=names.PROBE_CLOUD_TOPIC, help='PointCloud2 topic')
     p.add_argument('--ack-topic', default=names.PROBE_ACK_TOPIC, help='std_msgs/String topic of the ack')
     p.add_argument('--seed', type=int, default=0)
-    p.add_argument('--height', type=_positive_int, default=480)
-    p.add_argument('--width', type=_positive_int, default=640)
+    p.add_argument('--height', type=int_at_least(1), default=480)
+    p.add_argument('--width', type=int_at_least(1), default=640)
     p.add_argument('--layout', choices=('packed', 'padded'), default='packed',
                    help='packed: x,y,z only (point_step 12); padded: plus int8 state and float64 range_m fields')
     p.add_argument('--qos', choices=('sensor', 'reliable'), default='sensor', help='QoS of the cloud topic')
-    p.add_argument('--period-s', type=_positive, default=0.25, help='republication period')
-    p.add_argument('--timeout-s', type=_positive, default=60.0, help='give up without an ack after this long')
+    p.add_argument('--period-s', type=positive_float, default=0.25, help='republication period')
+    p.add_argument('--timeout-s', type=positive_float, default=60.0, help='give up without an ack after this long')
     return p
 
 
@@ -187,8 +174,8 @@ def _listener_parser() -> argparse.ArgumentParser:
     p.add_argument('--ack-topic', default=names.PROBE_ACK_TOPIC, help='std_msgs/String topic of the ack')
     p.add_argument('--output', default='-', help="JSON result file ('-' = stdout)")
     p.add_argument('--qos', choices=('sensor', 'reliable'), default='sensor', help='QoS of the cloud topic')
-    p.add_argument('--timeout-s', type=_positive, default=60.0, help='give up without a cloud after this long')
-    p.add_argument('--linger-s', type=_positive, default=10.0,
+    p.add_argument('--timeout-s', type=positive_float, default=60.0, help='give up without a cloud after this long')
+    p.add_argument('--linger-s', type=positive_float, default=10.0,
                    help='after acking, wait at most this long for the talker to leave (so the ack is delivered)')
     return p
 

@@ -21,36 +21,18 @@ import time
 
 import numpy as np
 
-
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'expected an integer, got {text!r}') from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f'must be >= 1, got {v}')
-    return v
-
-
-def _positive_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'expected a number, got {text!r}') from None
-    if not (np.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f'must be a positive number, got {text}')
-    return v
+from avplug_nodes.tools.cli import int_at_least, positive_float
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--scene', choices=('tabletop', 'counter', 'physical_counter'), default='tabletop')
     parser.add_argument('--tier', type=int, choices=(1, 2, 3), default=3)
     parser.add_argument('--seed', type=int, default=0, help='first scene seed (default 0)')
-    parser.add_argument('--scenes', type=_positive_int, default=3, help='scenes, seeds seed.. (default 3)')
-    parser.add_argument('--frames', type=_positive_int, default=5, help='frames per scene (default 5)')
-    parser.add_argument('--resolution-m', type=_positive_float, default=0.01, help='voxel edge (default 0.01)')
-    parser.add_argument('--rays', type=_positive_int, default=100_000, help='rays per ray-cast batch (100000)')
-    parser.add_argument('--repeats', type=_positive_int, default=5, help='ray-cast batches per scene (default 5)')
+    parser.add_argument('--scenes', type=int_at_least(1), default=3, help='scenes, seeds seed.. (default 3)')
+    parser.add_argument('--frames', type=int_at_least(1), default=5, help='frames per scene (default 5)')
+    parser.add_argument('--resolution-m', type=positive_float, default=0.01, help='voxel edge (default 0.01)')
+    parser.add_argument('--rays', type=int_at_least(1), default=100_000, help='rays per ray-cast batch (100000)')
+    parser.add_argument('--repeats', type=int_at_least(1), default=5, help='ray-cast batches per scene (default 5)')
     parser.add_argument('--no-octomap', action='store_true', help='skip the OctoMap backend')
 
 

@@ -14,19 +14,14 @@ import time
 
 import numpy as np
 
-
-def _positive_int(text: str) -> int:
-    v = int(text)
-    if v < 1:
-        raise argparse.ArgumentTypeError(f'must be >= 1, got {v}')
-    return v
+from avplug_nodes.tools.cli import int_at_least
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--scene', choices=('tabletop', 'counter', 'physical_counter'), default='tabletop')
     parser.add_argument('--tier', type=int, choices=(1, 2, 3), default=3)
     parser.add_argument('--seed', type=int, default=0)
-    parser.add_argument('--frames', type=_positive_int, default=100, help='timed frames (default 100)')
+    parser.add_argument('--frames', type=int_at_least(1), default=100, help='timed frames (default 100)')
     parser.add_argument('--warmup', type=int, default=3, help='untimed frames first (default 3)')
 
 

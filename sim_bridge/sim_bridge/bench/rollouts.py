@@ -67,6 +67,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from avplug_nodes import shutdown
+from avplug_nodes.tools.cli import int_at_least
 
 SCENES = ('tabletop', 'counter')
 TIERS = (1, 2, 3)
@@ -99,19 +100,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--target', default=None, choices=TARGETS + ('all',),
                         help=f"the tiers' known target (default {DEFAULT_TARGET}, the seed's); 'all' runs each as its "
                              'own configurations; not with --scene-file (the file names its target)')
-    parser.add_argument('--rollouts', type=int, default=6, help='rollouts per configuration (the seed: 100)')
+    parser.add_argument('--rollouts', type=int_at_least(1), default=6, help='rollouts per configuration (the seed: 100)')
     parser.add_argument('--seed', type=int, default=0)
-    parser.add_argument('--jobs', type=int, default=max(1, os.cpu_count() or 1),
+    parser.add_argument('--jobs', type=int_at_least(0), default=max(1, os.cpu_count() or 1),
                         help='parallel worker processes (0: run in this process)')
     parser.add_argument('--out', default='bench_out', help='output folder')
     parser.add_argument('--scene-file', default=None, help='a user scene file (see README), used for every config')
-    parser.add_argument('--max-steps', type=int, default=212, help='horizon H (the seed: 212)')
+    parser.add_argument('--max-steps', type=int_at_least(1), default=212, help='horizon H (the seed: 212)')
     parser.add_argument('--oracle', default=None, choices=ORACLES,
                         help="who decides graspability: the seed's Dex-Net 3.0 oracle (default) or the planarity "
                              'planner')
-    parser.add_argument('--probe-scenes', type=int, default=3,
+    parser.add_argument('--probe-scenes', type=int_at_least(0), default=3,
                         help='scenes per (scene, tier) whose lattice is probed for the difficulty table (0: none)')
-    parser.add_argument('--probe-stride', type=int, default=PROBE_STRIDE,
+    parser.add_argument('--probe-stride', type=int_at_least(1), default=PROBE_STRIDE,
                         help=f'probe every N-th GridSearch lattice view (default {PROBE_STRIDE})')
     parser.add_argument('--detector', default=None, choices=('ground_truth', 'hsv'),
                         help="target detection (default: ground_truth; hsv with --sensing realistic)")
@@ -547,16 +548,6 @@ def _fail(message: str) -> int:
 
 
 def main(args: argparse.Namespace) -> int:
-    if args.probe_scenes < 0:
-        return _fail(f'--probe-scenes must be >= 0, got {args.probe_scenes}')
-    if args.probe_stride < 1:
-        return _fail(f'--probe-stride must be >= 1, got {args.probe_stride}')
-    if args.rollouts < 1:
-        return _fail(f'--rollouts must be >= 1, got {args.rollouts}')
-    if args.jobs < 0:
-        return _fail(f'--jobs must be >= 0, got {args.jobs}')
-    if args.max_steps < 1:
-        return _fail(f'--max-steps must be >= 1, got {args.max_steps}')
     if args.scene_file is not None and not Path(args.scene_file).is_file():
         return _fail(f'--scene-file {args.scene_file!r} is not a readable file')
     if args.scene_file is not None and args.target is not None:

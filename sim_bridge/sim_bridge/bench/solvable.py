@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Optional, Sequence
 
 from avplug_nodes import shutdown
+from avplug_nodes.tools.cli import int_at_least
 
 SOLVABLE_STRIDE = 1  # every lattice position: a miss is called unsolvable only if the whole lattice fails
 
@@ -43,9 +44,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.error = _one_line_error('avplug-bench solvable')
     parser.add_argument('results', type=Path, help='an `avplug-bench rollouts` output folder')
     parser.add_argument('--policy', default='avplug', choices=POLICIES, help="whose misses are probed")
-    parser.add_argument('--stride', type=int, default=SOLVABLE_STRIDE,
+    parser.add_argument('--stride', type=int_at_least(1), default=SOLVABLE_STRIDE,
                         help='probe every N-th lattice view (default 1: all of them)')
-    parser.add_argument('--jobs', type=int, default=max(1, os.cpu_count() or 1),
+    parser.add_argument('--jobs', type=int_at_least(0), default=max(1, os.cpu_count() or 1),
                         help='parallel worker processes (0: run in this process)')
 
 
@@ -136,10 +137,6 @@ def main(args: argparse.Namespace) -> int:
     from sim_bridge.bench.report_table import load_results
     from sim_bridge.bench.rollouts import _Progress, run_keeping_results, run_local
 
-    if args.stride < 1:
-        return _fail(f'--stride must be >= 1, got {args.stride}')
-    if args.jobs < 0:
-        return _fail(f'--jobs must be >= 0, got {args.jobs}')
     try:
         run = load_results(args.results)
     except FileNotFoundError as exc:
