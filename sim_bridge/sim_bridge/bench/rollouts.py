@@ -100,7 +100,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--target', default=None, choices=TARGETS + ('all',),
                         help=f"the tiers' known target (default {DEFAULT_TARGET}, the seed's); 'all' runs each as its "
                              'own configurations; not with --scene-file (the file names its target)')
-    parser.add_argument('--rollouts', type=int_at_least(1), default=6, help='rollouts per configuration (the seed: 100)')
+    parser.add_argument('--rollouts', type=int_at_least(1), default=6,
+                        help='rollouts per configuration (the seed: 100)')
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--jobs', type=int_at_least(0), default=max(1, os.cpu_count() or 1),
                         help='parallel worker processes (0: run in this process)')
