@@ -714,7 +714,8 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument('--out', required=True, help='bag folder to create (must not exist)')
     rec.add_argument('--topics', nargs='+', default=None,
                      help='topics to record (default: every topic of avplug_msgs_py.names)')
-    rec.add_argument('--duration', type=positive_float, default=None, help='stop after S seconds (default: until Ctrl-C)')
+    rec.add_argument('--duration', type=positive_float, default=None,
+                     help='stop after S seconds (default: until Ctrl-C)')
     rec.add_argument('--max-messages', type=int_at_least(1), default=None, metavar='N',
                      help='stop after N messages in total (scripted captures)')
     play = sub.add_parser('play', help='republish a bag on the graph')
