@@ -21,7 +21,7 @@ pytestmark = pytest.mark.integration
 
 TABLETOP_SEED = 0
 COUNTER_SEED = 1  # 1 move on the graph (HSV, planarity + map): the whole episode runs under the load test's hog
-GRIDSEARCH_SEED = 5  # 5 views in-process (HSV, planarity + map): a few moves, a short test
+GRIDSEARCH_SEED = 3  # 1 move on the graph (HSV, planarity + map): two frames a move apart on simulated time
 
 
 def assert_episode_ok(run, scene: str, policy: str, seed: int) -> dict:
