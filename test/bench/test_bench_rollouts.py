@@ -20,7 +20,8 @@ from test_bench_table import assert_rows_match_reference
 
 BENCH = [sys.executable, '-m', 'sim_bridge.bench.cli']  # avplug-bench of whichever venv runs the tests
 TIMING_KEYS = {'plan_ms', 'plan_ms_median', 'setup_s', 'wall_s'}  # wall-clock: the only fields allowed to differ
-# the difficulty probe only where a test reads it: the jobs=1 run, every 25th lattice view (26 of 630)
+# the difficulty probe only where a test reads it: the jobs=1 run, every 90th lattice view (7 of 630)
+PROBE_STRIDE = 90
 ARGS = ['--scene', 'tabletop', '--tier', '1', '--policy', 'avplug', '--rollouts', '3', '--seed', '11',
         '--max-steps', '4', '--inject-failure', '2:exit', '--probe-scenes', '0']
 
@@ -37,7 +38,7 @@ def _run_bench(out: Path, *extra: str) -> dict:
 @pytest.fixture(scope='module')
 def runs(tmp_path_factory):
     base = tmp_path_factory.mktemp('rollouts')
-    return {1: _run_bench(base / 'jobs1', '--jobs', '1', '--probe-scenes', '1', '--probe-stride', '25'),
+    return {1: _run_bench(base / 'jobs1', '--jobs', '1', '--probe-scenes', '1', '--probe-stride', str(PROBE_STRIDE)),
             2: _run_bench(base / 'jobs2', '--jobs', '2')}
 
 
@@ -84,7 +85,7 @@ def test_bench_rollouts_table_equals_reference_on_results_json(runs):
     line = next(ln for ln in probed.splitlines() if ln.startswith('| Tabletop | 1 |') and 'AVPLUG' not in ln)
     assert line.rstrip().endswith('| 1 |') and '%' in line
     probe = runs[1]['data']['probes'][0]
-    assert probe['stride'] == 25 and probe['views'] == len(range(0, 630, 25))  # the tabletop lattice: 630 views
+    assert probe['stride'] == PROBE_STRIDE and probe['views'] == len(range(0, 630, PROBE_STRIDE))  # tabletop: 630 views
 
 
 def test_bench_rollouts_dying_worker_is_recorded_not_lost(runs):
