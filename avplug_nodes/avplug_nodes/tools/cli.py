@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from typing import Callable
 
 
@@ -14,6 +15,15 @@ class OneLineArgumentParser(argparse.ArgumentParser):
 
     def error(self, message: str):  # type: ignore[override]
         self.exit(2, f'{self.prog}: {message}\n')
+
+
+def one_line_error(prog: str) -> Callable[[str], None]:
+    """An ``ArgumentParser.error`` for a parser that argparse builds itself (a sub-command's): a bad argument ->
+    ``<prog>: error: <reason>`` on stderr and exit status 2, no usage dump."""
+    def error(message: str) -> None:
+        print(f'{prog}: error: {message}', file=sys.stderr)
+        sys.exit(2)
+    return error
 
 
 def int_at_least(minimum: int) -> Callable[[str], int]:

@@ -28,7 +28,7 @@ from avplug_msgs_py import names
 from avplug_msgs_py.errors import MessageDecodeError
 from avplug_msgs_py.point_cloud2 import cloud_to_xyz, xyz_to_cloud
 from avplug_msgs_py.stamps import stamp_to_ns
-from avplug_nodes.tools.cli import int_at_least, positive_float
+from avplug_nodes.tools.cli import int_at_least, one_line_error, positive_float
 
 PROBE_STAMP_NS = 1_700_000_000_123_456_789  # fixed, so the decoded header is deterministic too
 
@@ -58,13 +58,6 @@ def points_digest(points: np.ndarray) -> dict:
     return {'sha256': hashlib.sha256(arr.tobytes()).hexdigest(), 'shape': list(arr.shape), 'dtype': 'float32'}
 
 
-class _OneLineParser(argparse.ArgumentParser):
-    """Bad arguments -> one line on stderr, exit 2."""
-
-    def error(self, message: str) -> None:  # type: ignore[override]
-        self.exit(2, f'{self.prog}: error: {message}\n')
-
-
 def _qos(kind: str):
     from avplug_msgs_py.qos import RELIABLE_QOS, SENSOR_DATA_QOS
 
@@ -85,7 +78,9 @@ def _fail(prog: str, reason: str) -> int:
 
 # ------------------------------------------------------------------------------------------------------------ talker
 def _talker_parser() -> argparse.ArgumentParser:
-    p = _OneLineParser(prog='avplug-cloud-talker', description='Publish a deterministic PointCloud2 until acked.')
+    p = argparse.ArgumentParser(prog='avplug-cloud-talker',
+                                description='Publish a deterministic PointCloud2 until acked.')
+    p.error = one_line_error(p.prog)  # bad arguments: one line, exit 2
     p.add_argument('--topic', default=names.PROBE_CLOUD_TOPIC, help='PointCloud2 topic')
     p.add_argument('--ack-topic', default=names.PROBE_ACK_TOPIC, help='std_msgs/String topic of the ack')
     p.add_argument('--seed', type=int, default=0)
@@ -169,7 +164,9 @@ def talker_main(args: Optional[list[str]] = None) -> int:
 
 # ---------------------------------------------------------------------------------------------------------- listener
 def _listener_parser() -> argparse.ArgumentParser:
-    p = _OneLineParser(prog='avplug-cloud-listener', description='Receive one PointCloud2, write its digest as JSON.')
+    p = argparse.ArgumentParser(prog='avplug-cloud-listener',
+                                description='Receive one PointCloud2, write its digest as JSON.')
+    p.error = one_line_error(p.prog)  # bad arguments: one line, exit 2
     p.add_argument('--topic', default=names.PROBE_CLOUD_TOPIC, help='PointCloud2 topic')
     p.add_argument('--ack-topic', default=names.PROBE_ACK_TOPIC, help='std_msgs/String topic of the ack')
     p.add_argument('--output', default='-', help="JSON result file ('-' = stdout)")

@@ -67,7 +67,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from avplug_nodes import shutdown
-from avplug_nodes.tools.cli import int_at_least
+from avplug_nodes.tools.cli import int_at_least, one_line_error
 
 SCENES = ('tabletop', 'counter')
 TIERS = (1, 2, 3)
@@ -85,15 +85,8 @@ def rollout_seed(base_seed: int, scene: str, tier: int, index: int) -> int:
     return int(ss.generate_state(1, dtype=np.uint32)[0] & 0x7FFFFFFF)
 
 
-def _one_line_error(prog: str) -> Callable[[str], None]:
-    def error(message: str) -> None:
-        print(f'{prog}: error: {message}', file=sys.stderr)
-        sys.exit(2)
-    return error
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.error = _one_line_error('avplug-bench rollouts')  # bad arguments: exit 2 with one line, no usage dump
+    parser.error = one_line_error('avplug-bench rollouts')  # bad arguments: exit 2 with one line, no usage dump
     parser.add_argument('--scene', default='all', choices=SCENES + ('all',))
     parser.add_argument('--tier', default='all', choices=[str(t) for t in TIERS] + ['all'])
     parser.add_argument('--policy', default='all', choices=POLICIES + ('all',))

@@ -33,15 +33,15 @@ from pathlib import Path
 from typing import Optional, Sequence
 
 from avplug_nodes import shutdown
-from avplug_nodes.tools.cli import int_at_least
+from avplug_nodes.tools.cli import int_at_least, one_line_error
 
 SOLVABLE_STRIDE = 1  # every lattice position: a miss is called unsolvable only if the whole lattice fails
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from sim_bridge.bench.rollouts import POLICIES, _one_line_error
+    from sim_bridge.bench.rollouts import POLICIES
 
-    parser.error = _one_line_error('avplug-bench solvable')
+    parser.error = one_line_error('avplug-bench solvable')
     parser.add_argument('results', type=Path, help='an `avplug-bench rollouts` output folder')
     parser.add_argument('--policy', default='avplug', choices=POLICIES, help="whose misses are probed")
     parser.add_argument('--stride', type=int_at_least(1), default=SOLVABLE_STRIDE,
