@@ -31,7 +31,7 @@ import numpy as np
 from avplug_nodes.core.params import check_fields, param
 from avplug_nodes.core.sphere import REFUSED_VIEW_ANGLE_DEG, View, ViewSphere, VisitedViews
 from avplug_nodes.core.types import ViewPlan
-from avplug_nodes.core.view_planner import AvplugParams, fibonacci_cone_directions, fibonacci_patch_points
+from avplug_nodes.core.view_planner import AvplugParams, cone_rays, fibonacci_cone_directions, fibonacci_patch_points
 
 
 @dataclass(frozen=True)
@@ -53,14 +53,11 @@ class BaselineParams:
         check_fields(self)
 
 
-class RandomViewPlanner:
-    """Uniform random views on V, no revisits (module docstring)."""
+class _VisitBookkeeping:
+    """The baselines' shared memory of views: visited ones are not revisited, refused ones (the arm could not get
+    there) are never offered again this episode."""
 
-    uses_map = False
-
-    def __init__(self, sphere: ViewSphere, params: BaselineParams = BaselineParams()):
-        self.sphere = sphere
-        self.params = params
+    def _init_visits(self, params: BaselineParams) -> None:
         self._visited = VisitedViews(params.baseline_revisit_angle_deg)
         self._refused = VisitedViews(max(params.baseline_revisit_angle_deg, REFUSED_VIEW_ANGLE_DEG))
 
@@ -76,6 +73,17 @@ class RandomViewPlanner:
     def _unavailable(self, positions: np.ndarray, look_at: np.ndarray) -> np.ndarray:
         """N bool: visited (no revisits) or near a view the arm refused."""
         return self._visited.mask(positions, look_at) | self._refused.mask(positions, look_at)
+
+
+class RandomViewPlanner(_VisitBookkeeping):
+    """Uniform random views on V, no revisits (module docstring)."""
+
+    uses_map = False
+
+    def __init__(self, sphere: ViewSphere, params: BaselineParams = BaselineParams()):
+        self.sphere = sphere
+        self.params = params
+        self._init_visits(params)
 
     def plan(self, occ_map, target_points_world: np.ndarray, current_view: Optional[View],
              rng: np.random.Generator) -> ViewPlan:
@@ -98,7 +106,7 @@ class RandomViewPlanner:
                         {'visited': len(self._visited)})
 
 
-class NbvPlanner:
+class NbvPlanner(_VisitBookkeeping):
     """Volumetric next-best view on the 3-D map (module docstring)."""
 
     uses_map = True
@@ -116,36 +124,15 @@ class NbvPlanner:
         self.positions = np.repeat(pos, len(looks), axis=0)
         self.look_at = np.tile(looks, (len(pos), 1))
         self.cone = fibonacci_cone_directions(avplug_params.fov_cone_half_angle_deg, params.nbv_rays)
-        self._visited = VisitedViews(params.baseline_revisit_angle_deg)
-        self._refused = VisitedViews(max(params.baseline_revisit_angle_deg, REFUSED_VIEW_ANGLE_DEG))
-
-    def reset(self, initial_view: View) -> None:
-        self._visited.clear()
-        self._visited.add(initial_view)
-        self._refused.clear()
-
-    def note_refused(self, view: View) -> None:
-        """The arm could not reach ``view``: never offer it (or one this close) again this episode."""
-        self._refused.add(view)
-
-    def _unavailable(self, positions: np.ndarray, look_at: np.ndarray) -> np.ndarray:
-        """N bool: visited (no revisits) or near a view the arm refused."""
-        return self._visited.mask(positions, look_at) | self._refused.mask(positions, look_at)
+        self._init_visits(params)
 
     def gains(self, occ_map, positions: np.ndarray, look_at: np.ndarray) -> np.ndarray:
         """Occlusion-aware volumetric gain in [0, 1] of each view (module docstring); one raycast call."""
         n = len(positions)
         if n == 0:
             return np.zeros(0)
-        axis = look_at - positions
-        axis /= np.linalg.norm(axis, axis=1, keepdims=True)
-        helper = np.where(np.abs(axis[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
-        ex = np.cross(helper, axis)
-        ex /= np.linalg.norm(ex, axis=1, keepdims=True)
-        ey = np.cross(axis, ex)
-        c = self.cone
-        dirs = c[None, :, 0:1] * ex[:, None, :] + c[None, :, 1:2] * ey[:, None, :] + c[None, :, 2:3] * axis[:, None, :]
-        k = len(c)
+        dirs = cone_rays(positions, look_at, self.cone)
+        k = len(self.cone)
         res = occ_map.raycast(np.repeat(positions, k, axis=0), dirs.reshape(-1, 3), self.params.nbv_max_range_m)
         unknown = np.asarray(res.unknown_count, dtype=np.float64).reshape(n, k)
         return (1.0 - 0.5 ** unknown).mean(axis=1)  # 2 (1 - 0.5^k) per ray, / 2

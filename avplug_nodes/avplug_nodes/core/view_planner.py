@@ -206,6 +206,20 @@ def fibonacci_cone_directions(half_angle_deg: float, n: int) -> np.ndarray:
     return np.stack([sin_t * np.cos(az), sin_t * np.sin(az), cos_t], axis=1)
 
 
+def cone_rays(positions: np.ndarray, look_at: np.ndarray, cone: np.ndarray) -> np.ndarray:
+    """N x K x 3 unit ray directions (world): the cone ``cone`` (K x 3, around +z, ``fibonacci_cone_directions``)
+    turned onto each view's optical axis, from ``positions`` (N x 3, m) towards ``look_at`` (N x 3, m). The frame
+    around the axis is any orthonormal one: the cone is symmetric, so the camera's roll does not matter."""
+    axis = look_at - positions
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    helper = np.where(np.abs(axis[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
+    ex = np.cross(helper, axis)
+    ex /= np.linalg.norm(ex, axis=1, keepdims=True)
+    ey = np.cross(axis, ex)
+    return (cone[None, :, 0:1] * ex[:, None, :] + cone[None, :, 1:2] * ey[:, None, :]
+            + cone[None, :, 2:3] * axis[:, None, :])
+
+
 def smooth_occupied_region(occupied: np.ndarray, kernel_cells: int = 3) -> np.ndarray:
     """Occupied support-plane region [iy, ix] bool, its self-intersecting contours smoothed (seed §3.2).
 
@@ -562,16 +576,7 @@ class AvplugPlanner:
         ny, nx = states.shape
         res = float(sl.resolution_m)
         plane_z = float(sl.z_m)
-        axis = look_at - positions
-        axis /= np.linalg.norm(axis, axis=1, keepdims=True)
-        # an orthonormal frame per view around the optical axis (roll is irrelevant: the cone is symmetric)
-        helper = np.where(np.abs(axis[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
-        ex = np.cross(helper, axis)
-        ex /= np.linalg.norm(ex, axis=1, keepdims=True)
-        ey = np.cross(axis, ex)
-        c = self.cone_directions
-        dirs = (c[None, :, 0:1] * ex[:, None, :] + c[None, :, 1:2] * ey[:, None, :]
-                + c[None, :, 2:3] * axis[:, None, :])  # N x K x 3
+        dirs = cone_rays(positions, look_at, self.cone_directions)  # N x K x 3
         dz = dirs[..., 2]
         down = dz < -1e-9
         safe_dz = np.where(down, dz, -1.0)
