@@ -1,0 +1,74 @@
+#!/usr/bin/env python3
+"""Where on the GridSearch lattice a target is graspable, and how often GridSearch's raster reaches it within H.
+
+For the first ``--scenes`` rollout scenes of each tier (the benchmark's own scene seeds, ``rollouts.rollout_seed``),
+renders every lattice view (each looking at the worksurface centre, as GridSearch's do) and asks the episode's own
+first-frame judge (the Dex-Net 3.0 oracle by default). Prints one JSON line per scene: the lattice size, the
+graspable views, the polar angles theta (deg from the zenith, 5-degree rows) that hold a graspable view, the
+fraction of lattice start views from which GridSearch's raster order (``GridSearchPlanner.raster_order``) meets a
+graspable view within H views after the start, and the world's up axis in the target's frame (its resting face).
+
+Usage: .venv/bin/python scripts/gridsearch_lattice_bands.py --target cracker_box --scene tabletop --scenes 3
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import numpy as np
+
+from avplug_nodes.tools.cli import int_at_least, one_line_error
+
+
+def main(argv=None) -> int:
+    from sim_bridge.objects import TARGET_KINDS
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.error = one_line_error('gridsearch_lattice_bands.py')
+    parser.add_argument('--target', choices=TARGET_KINDS, default='cracker_box')
+    parser.add_argument('--scene', choices=('tabletop', 'counter'), default='tabletop')
+    parser.add_argument('--tiers', type=int, nargs='+', choices=(1, 2, 3), default=[1, 2, 3])
+    parser.add_argument('--scenes', type=int_at_least(1), default=3, help='scenes per tier (rollout indices 0..)')
+    parser.add_argument('--seed', type=int, default=0, help="the benchmark's base seed (default 0)")
+    parser.add_argument('--oracle', choices=('dexnet3', 'planarity'), default='dexnet3')
+    parser.add_argument('--max-steps', type=int_at_least(1), default=212, help='H (default 212, the seed)')
+    args = parser.parse_args(argv)
+
+    from avplug_nodes.core.grid_search import GridSearchPlanner
+    from sim_bridge.bench.rollouts import rollout_seed
+    from sim_bridge.grasp_oracle import SimGraspOracle
+    from sim_bridge.inprocess import RolloutConfig, first_frame_judge
+    from sim_bridge.robot_side import robot_grasp_params
+    from sim_bridge.world import SceneConfig, SimWorld
+
+    for tier in args.tiers:
+        for index in range(args.scenes):
+            seed = rollout_seed(args.seed, args.scene, tier, index)
+            world = SimWorld(SceneConfig(args.scene, tier, seed, target=args.target))
+            try:
+                oracle = SimGraspOracle(world, args.oracle,
+                                        planarity=robot_grasp_params(world.scene.scene_kind, 'ideal', None))
+                judge = first_frame_judge(oracle, RolloutConfig(args.scene, tier, 'gridsearch', seed,
+                                                                oracle=args.oracle, target=args.target))
+                grid = GridSearchPlanner(world.sphere)
+                angles = np.asarray(grid.grid_angles_deg())
+                graspable = np.array([judge(world.render(v)) for v in grid.grid_views()])
+                # the start view counts as visited, then H more: does the raster meet a graspable view in them?
+                reached = np.array([graspable[grid.raster_order(s)[:args.max_steps + 1]].any()
+                                    for s in range(len(graspable))])
+                T = world.scene.object_pose(world.scene.target)
+                print(json.dumps({
+                    'scene': args.scene, 'tier': tier, 'index': index, 'target': args.target,
+                    'views': int(len(graspable)), 'graspable': int(graspable.sum()),
+                    'theta_deg_with_grasp': sorted({int(round(t)) for t in angles[graspable, 0]}),
+                    'starts_reaching_a_grasp_within_h': round(float(reached.mean()), 3),
+                    'world_up_in_target_frame': np.round(T[:3, :3].T @ np.array([0.0, 0.0, 1.0]), 2).tolist()}),
+                    flush=True)
+            finally:
+                world.close()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
