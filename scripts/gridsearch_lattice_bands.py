@@ -21,6 +21,14 @@ import numpy as np
 from avplug_nodes.tools.cli import int_at_least, one_line_error
 
 
+def starts_reaching(grid, graspable: np.ndarray, max_steps: int) -> np.ndarray:
+    """Per lattice start view (``grid``: a ``GridSearchPlanner``; ``graspable``: bool per grid view, in
+    ``grid_views()`` order): whether GridSearch's raster from there meets a graspable view among the start and the
+    ``max_steps`` views after it (H: the start counts as visited, then one view per step)."""
+    g = np.asarray(graspable, dtype=bool)
+    return np.array([g[grid.raster_order(s)[:max_steps + 1]].any() for s in range(len(g))])
+
+
 def main(argv=None) -> int:
     from sim_bridge.objects import TARGET_KINDS
 
@@ -54,9 +62,7 @@ def main(argv=None) -> int:
                 grid = GridSearchPlanner(world.sphere)
                 angles = np.asarray(grid.grid_angles_deg())
                 graspable = np.array([judge(world.render(v)) for v in grid.grid_views()])
-                # the start view counts as visited, then H more: does the raster meet a graspable view in them?
-                reached = np.array([graspable[grid.raster_order(s)[:args.max_steps + 1]].any()
-                                    for s in range(len(graspable))])
+                reached = starts_reaching(grid, graspable, args.max_steps)
                 T = world.scene.object_pose(world.scene.target)
                 print(json.dumps({
                     'scene': args.scene, 'tier': tier, 'index': index, 'target': args.target,

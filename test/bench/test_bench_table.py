@@ -296,3 +296,29 @@ def test_gridsearch_vs_difficulty_script_ranks_harder_scenes_against_more_steps(
     assert (tmp_path / 't.md').read_text() == out
     assert script.main([str(tmp_path / 'missing')]) == 2
     assert 'no results.json' in capsys.readouterr().err
+
+
+def test_gridsearch_lattice_bands_script_counts_the_starts_whose_raster_reaches_a_grasp():
+    """scripts/gridsearch_lattice_bands.py: with only the zenith view graspable, GridSearch reaches it within H views
+    from the starts whose raster climbs to the top row in time (the rows near the top), never from the lowest rows;
+    with H covering the whole lattice, from every start."""
+    import importlib.util
+
+    from avplug_nodes.core.grid_search import GridSearchPlanner
+    from avplug_nodes.core.sphere import SCENE_SPHERES
+
+    spec = importlib.util.spec_from_file_location('bands', Path(__file__).parents[2] / 'scripts'
+                                                  / 'gridsearch_lattice_bands.py')
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    grid = GridSearchPlanner(SCENE_SPHERES['tabletop'])
+    theta = np.array([t for t, _ in grid.grid_angles_deg()])
+    zenith_only = theta < 1e-9
+    assert zenith_only.sum() == 1
+    per_row = len(grid.rows[1])
+    reached = script.starts_reaching(grid, zenith_only, 2 * per_row)
+    # from anywhere in the second row the raster finishes that row (at most one row of views), then climbs to it
+    assert reached[zenith_only] and reached[grid.rows[1]].all()
+    assert not reached[grid.rows[-1]].any()  # 17 rows below the top: more than 2 rows of views away
+    assert script.starts_reaching(grid, zenith_only, len(theta)).all()
+    assert not script.starts_reaching(grid, np.zeros(len(theta), dtype=bool), len(theta)).any()
