@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from sim_bridge.bench import solvable
@@ -150,3 +151,51 @@ def test_solvable_stopped_mid_probe_writes_what_it_probed_and_exits_0(tmp_path):
     assert len(out['probes']) < 2 and all(p.get('solvable') is not None for p in out['probes'])
     assert 'Interrupted by SIGTERM.' in (run / 'solvable.md').read_text()
     assert not list(run.glob('.*.tmp'))
+
+
+def test_target_rest_poses_script_lists_unsolvable_scenes_beside_solvable_ones(tmp_path, capsys):
+    """scripts/target_rest_poses.py: one line per unsolvable scene of solvable.json and per contrast scene of the same
+    configuration, each the scene the benchmark built (the target's settled pose), and a summary that counts them;
+    a configuration without an unsolvable scene is left out; the cabinet test follows the counter's workcell."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location('rest_poses', Path(__file__).parents[2] / 'scripts'
+                                                  / 'target_rest_poses.py')
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    assert script.under_cabinet(np.array([-0.15, 0.1, 0.04]), 'counter')  # the cabinet spans x <= 0.1 m
+    assert not script.under_cabinet(np.array([0.15, 0.1, 0.04]), 'counter')
+    assert not script.under_cabinet(np.array([-0.15, 0.1, 0.04]), 'tabletop')
+    configs = [{'target': 'mug', 'scene': 'counter', 'tier': 1, 'rollouts': 3, 'unsolvable_indices': [1]},
+               {'target': 'mug', 'scene': 'tabletop', 'tier': 1, 'rollouts': 3, 'unsolvable_indices': []}]
+    (tmp_path / 'solvable.json').write_text(json.dumps({'probes': [], 'configs': configs}))
+    (tmp_path / 'results.json').write_text(json.dumps({'rollouts': [], 'summary': {'seed': 0}}))
+    assert script.main([str(tmp_path), '--contrast', '1']) == 0
+    lines = [json.loads(ln) for ln in capsys.readouterr().out.strip().splitlines()]
+    rows, summary = lines[:-1], lines[-1]
+    assert [(r['scene'], r['index'], r['unsolvable']) for r in rows] == [('counter', 1, True), ('counter', 0, False)]
+    from sim_bridge.world import SceneConfig, SimWorld
+
+    world = SimWorld(SceneConfig('counter', 1, rollout_seed(0, 'counter', 1, 1), target='mug'))
+    try:
+        T = world.scene.object_pose(world.scene.target)
+    finally:
+        world.close()
+    assert rows[0]['position_m'] == np.round(T[:3, 3], 3).tolist()
+    assert rows[0]['under_cabinet'] == script.under_cabinet(T[:3, 3], 'counter')
+    assert summary['unsolvable']['scenes'] == 1 and summary['solvable_contrast']['scenes'] == 1
+    assert summary['unsolvable']['under_cabinet'] == int(rows[0]['under_cabinet'])
+
+
+def test_target_rest_poses_script_needs_a_solvable_json(tmp_path, capsys):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location('rest_poses', Path(__file__).parents[2] / 'scripts'
+                                                  / 'target_rest_poses.py')
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    with pytest.raises(SystemExit) as exc:
+        script.main([str(tmp_path)])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and 'solvable.json does not exist' in err[0]
