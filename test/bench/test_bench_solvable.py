@@ -12,6 +12,8 @@ import pytest
 from sim_bridge.bench import solvable
 from sim_bridge.bench.rollouts import aim_through, probe_lattice, rollout_seed
 
+from bench_scripts import load_script
+
 
 def _record(index: int, success: bool, policy: str = 'avplug', tier: int = 1, scene: str = 'tabletop') -> dict:
     return {'scene': scene, 'tier': tier, 'target': 'mug', 'policy': policy, 'index': index,
@@ -157,12 +159,7 @@ def test_target_rest_poses_script_lists_unsolvable_scenes_beside_solvable_ones(t
     """scripts/target_rest_poses.py: one line per unsolvable scene of solvable.json and per contrast scene of the same
     configuration, each the scene the benchmark built (the target's settled pose), and a summary that counts them;
     a configuration without an unsolvable scene is left out; the cabinet test follows the counter's workcell."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location('rest_poses', Path(__file__).parents[2] / 'scripts'
-                                                  / 'target_rest_poses.py')
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
+    script = load_script('target_rest_poses')
     assert script.under_cabinet(np.array([-0.15, 0.1, 0.04]), 'counter')  # the cabinet spans x <= 0.1 m
     assert not script.under_cabinet(np.array([0.15, 0.1, 0.04]), 'counter')
     assert not script.under_cabinet(np.array([-0.15, 0.1, 0.04]), 'tabletop')
@@ -188,12 +185,7 @@ def test_target_rest_poses_script_lists_unsolvable_scenes_beside_solvable_ones(t
 
 
 def test_target_rest_poses_script_needs_a_solvable_json(tmp_path, capsys):
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location('rest_poses', Path(__file__).parents[2] / 'scripts'
-                                                  / 'target_rest_poses.py')
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
+    script = load_script('target_rest_poses')
     with pytest.raises(SystemExit) as exc:
         script.main([str(tmp_path)])
     assert exc.value.code == 2

@@ -12,6 +12,8 @@ import pytest
 
 from sim_bridge.bench.report_table import difficulty, format_difficulty, format_table, plot_boxes, summarize
 
+from bench_scripts import load_script
+
 BENCH = [sys.executable, '-m', 'sim_bridge.bench.cli']  # avplug-bench of the venv running the tests
 
 
@@ -195,7 +197,6 @@ def test_bench_rollouts_bad_arguments_exit_with_one_line(argv, needle, tmp_path)
 def test_bench_gain_off_records_tabulate_beside_the_gain(tmp_path, capsys):
     """scripts/combine_gain_tables.py: the gain-off AVPLUG run becomes 'AVPLUG, gain off', after NBV and before
     AVPLUG, with its paired p-value against AVPLUG with the gain."""
-    import importlib.util
     import json
 
     recs = [r for r in _synthetic_records(np.random.default_rng(3)) if r['scene'] == 'tabletop' and r['tier'] == 1]
@@ -203,10 +204,7 @@ def test_bench_gain_off_records_tabulate_beside_the_gain(tmp_path, capsys):
     for name, rows in (('on', recs), ('off', off)):
         (tmp_path / name).mkdir()
         (tmp_path / name / 'results.json').write_text(json.dumps({'rollouts': rows}))
-    spec = importlib.util.spec_from_file_location('combine', Path(__file__).parents[2] / 'scripts'
-                                                  / 'combine_gain_tables.py')
-    combine = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(combine)
+    combine = load_script('combine_gain_tables')
     assert combine.main(['--gain-on', str(tmp_path / 'on'), '--gain-off', str(tmp_path / 'off'),
                          '--out', str(tmp_path / 't.md')]) == 0
     lines = [ln for ln in (tmp_path / 't.md').read_text().splitlines() if ln.startswith('| Tabletop | 1 |')]
@@ -265,13 +263,9 @@ def test_gridsearch_vs_difficulty_script_ranks_harder_scenes_against_more_steps(
     over found grasps and over all rollouts (no grasp = H + 1), and Spearman's rho between them (a gzip run, a plain
     run; a configuration without probes is listed but not correlated)."""
     import gzip
-    import importlib.util
     import json
 
-    spec = importlib.util.spec_from_file_location('gs_vs_difficulty', Path(__file__).parents[2] / 'scripts'
-                                                  / 'gridsearch_vs_difficulty.py')
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
+    script = load_script('gridsearch_vs_difficulty')
     records, probes = [], []
     # tier t: the lattice fraction falls and GridSearch's steps grow with t; one rollout of tier 3 finds nothing
     for tier, fraction, steps in ((1, 0.6, [2, 3, 4]), (2, 0.3, [10, 12, 14]), (3, 0.1, [40, 50, None])):
@@ -302,15 +296,10 @@ def test_gridsearch_lattice_bands_script_counts_the_starts_whose_raster_reaches_
     """scripts/gridsearch_lattice_bands.py: with only the zenith view graspable, GridSearch reaches it within H views
     from the starts whose raster climbs to the top row in time (the rows near the top), never from the lowest rows;
     with H covering the whole lattice, from every start."""
-    import importlib.util
-
     from avplug_nodes.core.grid_search import GridSearchPlanner
     from avplug_nodes.core.sphere import SCENE_SPHERES
 
-    spec = importlib.util.spec_from_file_location('bands', Path(__file__).parents[2] / 'scripts'
-                                                  / 'gridsearch_lattice_bands.py')
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
+    script = load_script('gridsearch_lattice_bands')
     grid = GridSearchPlanner(SCENE_SPHERES['tabletop'])
     theta = np.array([t for t, _ in grid.grid_angles_deg()])
     zenith_only = theta < 1e-9

@@ -1,0 +1,16 @@
+"""Load one of the README's analysis scripts (`scripts/*.py`, not a package) as a module, for its tests."""
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+from types import ModuleType
+
+SCRIPTS = Path(__file__).resolve().parents[2] / 'scripts'
+
+
+def load_script(name: str) -> ModuleType:
+    """``scripts/<name>.py`` executed as module ``name`` (its ``main`` not run)."""
+    spec = importlib.util.spec_from_file_location(name, SCRIPTS / f'{name}.py')
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
