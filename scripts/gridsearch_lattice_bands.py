@@ -77,4 +77,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == '__main__':
+    from avplug_nodes import shutdown
+
+    shutdown.install()  # Ctrl-C / SIGTERM: exit 0 at once, the lines printed so far kept (flushed)
     sys.exit(main())
