@@ -44,21 +44,13 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
 
     from avplug_nodes.core.grid_search import GridSearchPlanner
-    from sim_bridge.bench.rollouts import rollout_seed
-    from sim_bridge.grasp_oracle import SimGraspOracle
-    from sim_bridge.inprocess import RolloutConfig, first_frame_judge
-    from sim_bridge.robot_side import robot_grasp_params
-    from sim_bridge.world import SceneConfig, SimWorld
+    from sim_bridge.bench.rollouts import judged_world, rollout_seed
 
     for tier in args.tiers:
         for index in range(args.scenes):
-            seed = rollout_seed(args.seed, args.scene, tier, index)
-            world = SimWorld(SceneConfig(args.scene, tier, seed, target=args.target))
-            try:
-                oracle = SimGraspOracle(world, args.oracle,
-                                        planarity=robot_grasp_params(world.scene.scene_kind, 'ideal', None))
-                judge = first_frame_judge(oracle, RolloutConfig(args.scene, tier, 'gridsearch', seed,
-                                                                oracle=args.oracle, target=args.target))
+            probe = {'scene': args.scene, 'tier': tier, 'seed': rollout_seed(args.seed, args.scene, tier, index),
+                     'target': args.target, 'oracle': args.oracle}
+            with judged_world(probe) as (world, judge):  # the benchmark's own difficulty-probe judge
                 grid = GridSearchPlanner(world.sphere)
                 angles = np.asarray(grid.grid_angles_deg())
                 graspable = np.array([judge(world.render(v)) for v in grid.grid_views()])
@@ -71,8 +63,6 @@ def main(argv=None) -> int:
                     'starts_reaching_a_grasp_within_h': round(float(reached.mean()), 3),
                     'world_up_in_target_frame': np.round(T[:3, :3].T @ np.array([0.0, 0.0, 1.0]), 2).tolist()}),
                     flush=True)
-            finally:
-                world.close()
     return 0
 
 

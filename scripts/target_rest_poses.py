@@ -1,9 +1,9 @@
 #!/usr/bin/env python3
 """How the target rests in the scenes `avplug-bench solvable` called unsolvable, beside the scenes it did not.
 
-Reads DIR/solvable.json (an `avplug-bench solvable` output), rebuilds each of its unsolvable scenes and the first
-``--contrast`` rollout scenes of the same configurations (those holding an unsolvable scene) that are not among them (the benchmark's own scene seeds,
-``rollouts.rollout_seed``), and prints one JSON line per scene: ``unsolvable``, the target's settled position
+Reads DIR/solvable.json (an `avplug-bench solvable` output), rebuilds each of its unsolvable scenes and, beside
+them, the first ``--contrast`` other rollout scenes of each configuration that holds one (the benchmark's own scene
+seeds, ``rollouts.rollout_seed``), and prints one JSON line per scene: ``unsolvable``, the target's settled position
 (world, metres; the world origin is the worksurface centre), the world's up axis in the target's frame (which face it
 rests on), and for the counter whether it lies under the wall cabinet (``core.workcell``). The last line sums them
 up per group: how many lie under the cabinet, and how many rest with their own z axis horizontal (e.g. a mug or a
@@ -48,15 +48,13 @@ def main(argv=None) -> int:
     if not path.is_file():
         parser.error(f'{path} does not exist (run `avplug-bench solvable {args.results}` first)')
 
+    from sim_bridge.bench.report_table import load_results
     from sim_bridge.bench.rollouts import rollout_seed
     from sim_bridge.world import SceneConfig, SimWorld
 
-    from sim_bridge.bench.report_table import load_results
-
     data = json.loads(path.read_text())
     base_seed = int(load_results(args.results)['summary']['seed'])  # the run's --seed, whose scenes these are
-    groups = {True: {'scenes': 0, 'under_cabinet': 0, 'sideways': 0}, False: {'scenes': 0, 'under_cabinet': 0,
-                                                                              'sideways': 0}}
+    groups = {unsolvable: {'scenes': 0, 'under_cabinet': 0, 'sideways': 0} for unsolvable in (True, False)}
     for cfg in data['configs']:
         bad = set(int(i) for i in cfg.get('unsolvable_indices') or [])
         if not bad:  # the contrast is within the configurations that hold an unsolvable scene

@@ -26,7 +26,8 @@ def test_map_bench_json_and_backend_agreement():
     assert last['backend_agreement_min'] >= 0.999
     # the default workspace holds more voxels than the bare worksurface, and its memory grows with them
     assert last['voxel_count'] > last['worksurface_voxel_count'] > 0
-    assert last['memory_bytes'] / last['voxel_count'] == last['worksurface_memory_bytes'] / last['worksurface_voxel_count']
+    per_voxel = last['memory_bytes'] / last['voxel_count']
+    assert per_voxel == last['worksurface_memory_bytes'] / last['worksurface_voxel_count']
 
 
 def test_map_bench_without_octomap():

@@ -53,6 +53,7 @@ instance without ``--address``).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import itertools
 import json
 import os
@@ -62,7 +63,7 @@ import time
 import zlib
 from collections import deque
 from pathlib import Path
-from typing import Callable, Optional
+from typing import Callable, Iterator, Optional
 
 import numpy as np
 
@@ -262,6 +263,30 @@ def aim_through(camera_m: np.ndarray, point_m: np.ndarray, sphere) -> np.ndarray
     return c if bool(sphere.on_worksurface(c)) else below
 
 
+@contextlib.contextmanager
+def judged_world(probe: dict) -> Iterator[tuple]:
+    """(world, judge) for a probe dict (``scene``, ``tier``, ``seed``, ``oracle``; optional ``target``, ``sensing``,
+    ``detector``, ``arm``, ``grasp_params``): the scene built as the benchmark builds it, and the judge an episode's
+    first grasp plan from a frame would be (``inprocess.first_frame_judge``: the probe's oracle, sensing, detector and
+    grasp parameters, the map of that one frame). The world is closed on leaving."""
+    from sim_bridge.grasp_oracle import SimGraspOracle
+    from sim_bridge.inprocess import RolloutConfig, first_frame_judge
+    from sim_bridge.robot_side import robot_grasp_params
+    from sim_bridge.world import SceneConfig, SimWorld
+
+    sensing = probe.get('sensing', 'ideal')
+    world = SimWorld(SceneConfig(probe['scene'], probe['tier'], probe['seed'], sensing=sensing,
+                                 target=probe.get('target', DEFAULT_TARGET), arm_mode=probe.get('arm', 'floating')))
+    try:
+        oracle = SimGraspOracle(world, probe['oracle'], planarity=robot_grasp_params(
+            world.scene.scene_kind, sensing, probe.get('grasp_params')))
+        cfg = RolloutConfig(probe['scene'], probe['tier'], 'gridsearch', probe['seed'], oracle=probe['oracle'],
+                            sensing=sensing, detector=probe.get('detector', 'ground_truth'))
+        yield world, first_frame_judge(oracle, cfg)
+    finally:
+        world.close()
+
+
 def probe_lattice(probe: dict) -> dict:
     """Render every ``stride``-th (default ``PROBE_STRIDE``) GridSearch lattice view of the probe's scene and ask the
     oracle as an episode's first grasp plan from that view would (``inprocess.first_frame_judge``: the rollouts'
@@ -273,25 +298,13 @@ def probe_lattice(probe: dict) -> dict:
     None), ``views_probed`` (positions) and ``poses_refused``."""
     from avplug_nodes.core.grid_search import GridSearchPlanner
     from avplug_nodes.core.sphere import View
-    from sim_bridge.grasp_oracle import SimGraspOracle
-    from sim_bridge.inprocess import RolloutConfig, first_frame_judge
-    from sim_bridge.robot_side import robot_grasp_params
-    from sim_bridge.world import SceneConfig, SimWorld
 
     t0 = time.perf_counter()
     out = dict(probe)
-    world = SimWorld(SceneConfig(probe['scene'], probe['tier'], probe['seed'], sensing=probe.get('sensing', 'ideal'),
-                                 target=probe.get('target', DEFAULT_TARGET), arm_mode=probe.get('arm', 'floating')))
-    try:
+    with judged_world(probe) as (world, judge):
         if not world.scene.settled:
             out['failure'] = 'scene did not settle'
             return out
-        sensing = probe.get('sensing', 'ideal')
-        oracle = SimGraspOracle(world, probe['oracle'], planarity=robot_grasp_params(
-            world.scene.scene_kind, sensing, probe.get('grasp_params')))
-        cfg = RolloutConfig(probe['scene'], probe['tier'], 'gridsearch', probe['seed'], oracle=probe['oracle'],
-                            sensing=sensing, detector=probe.get('detector', 'ground_truth'))
-        judge = first_frame_judge(oracle, cfg)
         views = GridSearchPlanner(world.sphere).grid_views()[::int(probe.get('stride', PROBE_STRIDE))]
         if probe.get('stop_at_first'):
             # each lattice position twice: looking at the worksurface centre (GridSearch's view), then at the
@@ -316,8 +329,6 @@ def probe_lattice(probe: dict) -> dict:
             graspable = [judge(world.render(v)) for v in views]
             out.update(views=len(views), graspable=int(sum(graspable)),
                        graspable_fraction=float(np.mean(graspable)) if views else None)
-    finally:
-        world.close()
     out['wall_s'] = time.perf_counter() - t0
     return out
 
