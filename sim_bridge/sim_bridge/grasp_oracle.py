@@ -27,7 +27,7 @@ import numpy as np
 from avplug_nodes.core.stable_poses import collision_com
 from avplug_nodes.core.suction_grasp import SuctionGraspParams, SuctionGraspPlanner
 from avplug_nodes.core.types import GraspPlanResult, RGBDFrame, SuctionGrasp
-from sim_bridge.dexnet_oracle import OracleParams, current_quality, match_grasps, oracle_grasps
+from sim_bridge.dexnet_oracle import OracleMatch, OracleParams, current_quality, match_grasps, oracle_grasps
 from sim_bridge.grasp_execution import GraspExecutionParams, SceneSurface, tool_path_blocked
 
 ORACLES = ('dexnet3', 'planarity')
@@ -71,11 +71,7 @@ class SimGraspOracle:
             return self.planner.plan(frame.depth_m, m, frame.intrinsics, frame.T_world_camera, rng=rng,
                                      occupancy=occupancy)
         scene = self.world.scene
-        if self._surface.scene is not scene:  # the world was rebuilt
-            self._surface = SceneSurface(scene, self.execution)
-        T_obj = scene.object_pose(scene.target)
-        match = match_grasps(self._grasps, T_obj, frame.T_world_camera, frame.depth_m, frame.intrinsics, self.dexnet,
-                             quality=self._quality_for(T_obj))
+        match = self.match(frame)
         n = len(self._grasps)
         visible = int(match.visible.sum())
         thr = self.quality_threshold
@@ -87,7 +83,7 @@ class SimGraspOracle:
         candidates = match.suction_grasps()
         blocked = 0
         for g in candidates[:MAX_PATH_CHECKS]:
-            if tool_path_blocked(scene, g, frame.T_world_camera, self.execution, self._surface) is None:
+            if tool_path_blocked(scene, g, frame.T_world_camera, self.execution, self.surface) is None:
                 rejections['collision'] = blocked
                 rejections['outranked'] = len(candidates) - blocked - 1
                 return GraspPlanResult('ok', g, {k: v for k, v in rejections.items() if v}, n, thr)
@@ -98,6 +94,22 @@ class SimGraspOracle:
             c = candidates[0]
             best = SuctionGrasp(c.contact_world, c.approach_world, c.quality, False, c.normal_angle_deg)
         return GraspPlanResult('no_grasp', best, {k: v for k, v in rejections.items() if v}, n, thr)
+
+    def match(self, frame: RGBDFrame) -> OracleMatch:
+        """The Dex-Net 3.0 oracle's precomputed grasps matched to ``frame``'s view in the target's true pose (visible,
+        aligned within psi, robust), before the tool-path check (``dexnet3`` only)."""
+        if self.kind != 'dexnet3':
+            raise ValueError('match() is the dexnet3 oracle\'s; the planarity planner has no precomputed grasps')
+        T_obj = self.world.scene.object_pose(self.world.scene.target)
+        return match_grasps(self._grasps, T_obj, frame.T_world_camera, frame.depth_m, frame.intrinsics, self.dexnet,
+                            quality=self._quality_for(T_obj))
+
+    @property
+    def surface(self) -> SceneSurface:
+        """The true scene's exact surfaces the tool-path check tests (``grasp_execution.tool_path_blocked``)."""
+        if self._surface.scene is not self.world.scene:  # the world was rebuilt
+            self._surface = SceneSurface(self.world.scene, self.execution)
+        return self._surface
 
     def _quality_for(self, T_world_object: np.ndarray):
         """The grasps' quality for the target's current gravity direction (cached: it only changes when the target

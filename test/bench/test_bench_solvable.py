@@ -191,3 +191,112 @@ def test_target_rest_poses_script_needs_a_solvable_json(tmp_path, capsys):
     assert exc.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and 'solvable.json does not exist' in err[0]
+
+
+def test_unsolvable_reasons_names_the_blocker_kind():
+    script = load_script('unsolvable_reasons')
+    assert script.blocker('approach touches flashlight_1') == 'approach: flashlight'
+    assert script.blocker('lift touches cabinet') == 'lift: cabinet'
+    assert script.blocker('lift touches spiral_bulb_12') == 'lift: spiral_bulb'
+    assert script.blocker('invalid grasp: zero approach') == 'invalid grasp: zero approach'
+
+
+def test_unsolvable_reasons_funnel_agrees_with_the_oracle_at_each_pose():
+    """At every probed pose the funnel's stage is the oracle's verdict: 'free' exactly where the oracle finds a grasp
+    (every available grasp explained), 'target_hidden' where no contact is visible, and otherwise the first test
+    that leaves no grasp; blocked grasps are counted once each."""
+    from avplug_nodes.core.grid_search import GridSearchPlanner
+    from sim_bridge.grasp_oracle import MAX_PATH_CHECKS, SimGraspOracle
+    from sim_bridge.world import SceneConfig, SimWorld
+
+    script = load_script('unsolvable_reasons')
+    world = SimWorld(SceneConfig('counter', 1, rollout_seed(0, 'counter', 1, 0), target='mug'))
+    try:
+        oracle = SimGraspOracle(world, 'dexnet3')
+        stages = set()
+        for v in GridSearchPlanner(world.sphere).grid_views()[::13]:
+            frame = world.render(v)
+            plan = oracle.plan(frame)
+            stage, blockers = script.pose_funnel(oracle, frame, MAX_PATH_CHECKS)
+            stages.add(stage)
+            assert (stage == 'free') == (plan.status == 'ok')
+            assert (stage == 'target_hidden') == (plan.status == 'not_visible')
+            if stage == 'all_blocked':
+                assert sum(blockers.values()) == min(MAX_PATH_CHECKS, plan.rejections['collision'])
+                assert all(k.split(': ')[0] in ('approach', 'lift') for k in blockers)
+            else:
+                assert not blockers
+        assert 'free' in stages and len(stages) >= 3  # this scene: the mug graspable from some views, not all
+    finally:
+        world.close()
+
+
+def test_unsolvable_reasons_script_explains_each_unsolvable_probe(tmp_path, capsys):
+    """One line per probe solvable.json calls unsolvable (the others skipped), then the sums; the poses walked are the
+    probe's (both aims of every stride-th position)."""
+    script = load_script('unsolvable_reasons')
+    probe = {'probe': 'lattice', 'stop_at_first': True, 'stride': 26, 'scene': 'counter', 'tier': 3, 'target': 'mug',
+             'seed': rollout_seed(0, 'counter', 3, 4), 'index': 4, 'oracle': 'dexnet3', 'sensing': 'ideal',
+             'detector': 'ground_truth', 'arm': 'floating', 'solvable': False}
+    other = {**probe, 'index': 5, 'solvable': True}
+    (tmp_path / 'solvable.json').write_text(json.dumps({'probes': [probe, other], 'configs': []}))
+    assert script.main([str(tmp_path), '--checks', '2']) == 0
+    lines = [json.loads(ln) for ln in capsys.readouterr().out.strip().splitlines()]
+    (row,), summary = lines[:-1], lines[-1]
+    assert (row['scene'], row['tier'], row['index']) == ('counter', 3, 4)
+    assert row['poses'] + row['poses_refused'] == 2 * 10  # 259 positions, every 26th: 10, each with two aims
+    assert sum(row['stages'].values()) == row['poses'] and row['stages']['free'] == 0
+    assert summary['scenes'] == 1 and summary['stages'] == row['stages'] and summary['blockers'] == row['blockers']
+
+
+@pytest.mark.parametrize('payload, needle', [(None, 'solvable.json does not exist'),
+                                             ({'probes': [{'solvable': False, 'oracle': 'planarity'}]},
+                                              'not judged by the dexnet3 oracle')])
+def test_unsolvable_reasons_script_refuses_what_it_cannot_explain(tmp_path, capsys, payload, needle):
+    script = load_script('unsolvable_reasons')
+    if payload is not None:
+        (tmp_path / 'solvable.json').write_text(json.dumps(payload))
+    with pytest.raises(SystemExit) as exc:
+        script.main([str(tmp_path)])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and needle in err[0]
+
+
+def test_oracle_wrench_sensitivity_script_varies_kappa_alone(capsys):
+    """scripts/oracle_wrench_sensitivity.py: our kappa gives the oracle's own robust set; lowering kappa only removes
+    grasps (the seal and the perturbation samples are the same), and the tangent-torque limit is pi r kappa."""
+    from avplug_nodes.core.stable_poses import collision_com
+    from sim_bridge.bench.rollouts import rollout_seed
+    from sim_bridge.dexnet_oracle import OracleParams, current_quality, oracle_grasps
+    from sim_bridge.world import SceneConfig, SimWorld
+
+    script = load_script('oracle_wrench_sensitivity')
+    ours = OracleParams().elastic_limit_n
+    assert script.main(['--targets', 'mug', '--kappa', f'{ours!r},3,0.3']) == 0
+    rows = [json.loads(ln) for ln in capsys.readouterr().out.strip().splitlines()]
+    assert [r['kappa_n_per_rad'] for r in rows] == [ours, 3.0, 0.3]
+    assert len({r['sealing_fraction'] for r in rows}) == 1
+    robust = [r['robust_of_sealing'] for r in rows]
+    assert robust == sorted(robust, reverse=True) and robust[0] > robust[-1]
+    assert rows[1]['tangent_torque_limit_n_m'] == pytest.approx(np.pi * 0.0075 * 3.0)
+    world = SimWorld(SceneConfig('tabletop', 1, rollout_seed(0, 'tabletop', 1, 0), target='mug'))
+    try:
+        t = world.scene.target
+        grasps = oracle_grasps(t.mesh, t.mass_kg, collision_com(t.mesh))
+        q, _, _ = current_quality(grasps, world.scene.object_pose(t))
+    finally:
+        world.close()
+    assert robust[0] == pytest.approx(float(np.mean(q[grasps.seal_ok] >= 0.75)))
+
+
+@pytest.mark.parametrize('argv, needle', [(['--kappa', '1,-2'], 'positive number'),
+                                          (['--kappa', 'x'], 'comma-separated numbers'),
+                                          (['--targets', 'teapot'], 'unknown target(s) teapot')])
+def test_oracle_wrench_sensitivity_script_bad_arguments_exit_2_with_one_line(capsys, argv, needle):
+    script = load_script('oracle_wrench_sensitivity')
+    with pytest.raises(SystemExit) as exc:
+        script.main(argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and needle in err[0]
