@@ -74,8 +74,7 @@ def pose_funnel(oracle, frame, checks: int) -> tuple[str, Counter]:
 def scene_reasons(probe: dict, checks: int) -> dict:
     """The funnel over every pose the solvable probe walked in ``probe``'s scene (module docstring)."""
     from avplug_nodes.core.grid_search import GridSearchPlanner
-    from avplug_nodes.core.sphere import View
-    from sim_bridge.bench.rollouts import aim_through, judged_world
+    from sim_bridge.bench.rollouts import judged_world, position_poses
     from sim_bridge.grasp_oracle import SimGraspOracle
 
     if probe.get('oracle', 'dexnet3') != 'dexnet3':
@@ -87,7 +86,7 @@ def scene_reasons(probe: dict, checks: int) -> dict:
         oracle = SimGraspOracle(world, 'dexnet3')
         centre_m = world.target_centre_m()
         for v in GridSearchPlanner(world.sphere).grid_views()[::int(probe.get('stride', 1))]:
-            for pose in (v, View.from_arrays(v.p, aim_through(v.p, centre_m, world.sphere))):
+            for pose in position_poses(v, centre_m, world.sphere):
                 if not world.move_to(pose).ok:
                     refused += 1
                     continue

@@ -263,6 +263,15 @@ def aim_through(camera_m: np.ndarray, point_m: np.ndarray, sphere) -> np.ndarray
     return c if bool(sphere.on_worksurface(c)) else below
 
 
+def position_poses(view, target_centre_m: np.ndarray, sphere) -> tuple:
+    """The two poses the solvable probe tries at a lattice position: the lattice ``view`` itself (looking at the
+    worksurface centre, GridSearch's view) and the same camera position looking through the target's true centre
+    (``aim_through``; the best a policy that aims at the target could do from there)."""
+    from avplug_nodes.core.sphere import View
+
+    return view, View.from_arrays(view.p, aim_through(view.p, target_centre_m, sphere))
+
+
 @contextlib.contextmanager
 def judged_world(probe: dict) -> Iterator[tuple]:
     """(world, judge) for a probe dict (``scene``, ``tier``, ``seed``, ``oracle``; optional ``target``, ``sensing``,
@@ -297,7 +306,6 @@ def probe_lattice(probe: dict) -> dict:
     ``arm: fetch`` the IK must reach it), ``first_graspable_view`` (the position's index in the probed list, or
     None), ``views_probed`` (positions) and ``poses_refused``."""
     from avplug_nodes.core.grid_search import GridSearchPlanner
-    from avplug_nodes.core.sphere import View
 
     t0 = time.perf_counter()
     out = dict(probe)
@@ -307,15 +315,14 @@ def probe_lattice(probe: dict) -> dict:
             return out
         views = GridSearchPlanner(world.sphere).grid_views()[::int(probe.get('stride', PROBE_STRIDE))]
         if probe.get('stop_at_first'):
-            # each lattice position twice: looking at the worksurface centre (GridSearch's view), then at the
-            # target's true centre (the best a policy that aims at the target could do from there); only poses the
-            # camera can take count: free of the scene, reachable by the run's arm (``SimWorld.move_to``)
+            # each lattice position twice (``position_poses``); only poses the camera can take count: free of the
+            # scene, reachable by the run's arm (``SimWorld.move_to``)
             centre_m = world.target_centre_m()
             refused = 0
 
             def graspable_from(v) -> bool:
                 nonlocal refused
-                for pose in (v, View.from_arrays(v.p, aim_through(v.p, centre_m, world.sphere))):
+                for pose in position_poses(v, centre_m, world.sphere):
                     if not world.move_to(pose).ok:
                         refused += 1
                     elif judge(world.render(pose)):
