@@ -158,3 +158,40 @@ def test_bench_stopped_mid_rollout_writes_what_it_finished_and_exits_0(tmp_path)
     assert not str(data['rollouts'][0]['failure'] or '').startswith('crash')
     assert 'Interrupted by SIGINT after 1 of 3 rollouts.' in (out / 'table.md').read_text()
     assert not list(out.glob('.*.tmp'))
+
+
+def test_rerun_rollouts_script_reproduces_a_runs_records_and_compares_them(tmp_path, capsys):
+    """scripts/rerun_rollouts.py: the rollouts whose failure starts with the prefix are re-run with the run's own
+    settings (here H = 0: a step limit at once), the others compared field by field (timings aside); a deterministic
+    rollout comes back the same, and the per-configuration line counts extraction before and after."""
+    from bench_scripts import load_script
+    from sim_bridge.bench.rollouts import rollout_seed
+
+    script = load_script('rerun_rollouts')
+    base = {'scene': 'tabletop', 'tier': 1, 'policy': 'gridsearch', 'target': 'a19_bulb'}
+    records = [run_rollout_safe({**base, 'seed': rollout_seed(0, 'tabletop', 1, i), 'index': i, 'max_steps': 0})
+               for i in range(2)]
+    assert all(r['failure'].startswith('step limit 0') for r in records)
+    records[1]['failure'] = 'no view left: edited'  # so that only record 0 matches the prefix below
+    (tmp_path / 'results.json').write_text(json.dumps({'rollouts': records, 'summary': {'max_steps': 0}}))
+    assert script.main([str(tmp_path), '--policy', 'gridsearch', '--failure-prefix', 'step limit',
+                        '--check-unaffected', '1']) == 0
+    lines = [json.loads(ln) for ln in capsys.readouterr().out.strip().splitlines()]
+    rerun, unaffected, config, total = lines
+    assert rerun['affected'] and rerun['before'] == rerun['after']
+    assert not unaffected['affected'] and unaffected['differing_fields'] == ['failure']  # the edited field only
+    assert (config['rollouts'], config['rerun'], config['extracted_before'], config['extracted_after']) == (2, 1, 0, 0)
+    assert (total['rerun'], total['now_extracted'], total['unaffected_checked'], total['unaffected_unchanged']) == \
+        (1, 0, 1, 0)
+    assert script.rollout_config({**records[0], 'max_steps': 5}, {'max_steps': 0, 'sensing': 'ideal'})['max_steps'] \
+        == 5  # the record's own value first, then the run's
+
+
+def test_rerun_rollouts_script_needs_a_results_folder(tmp_path, capsys):
+    from bench_scripts import load_script
+
+    with pytest.raises(SystemExit) as exc:
+        load_script('rerun_rollouts').main([str(tmp_path)])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and 'no results.json' in err[0]

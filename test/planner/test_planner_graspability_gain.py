@@ -397,6 +397,33 @@ def test_planner_a_view_that_showed_the_target_is_not_offered_again_after_a_reco
         assert offered.any() and again.best == first.best
 
 
+@pytest.mark.parametrize('release', [True, False])
+def test_planner_offers_views_that_showed_the_target_again_only_when_a_reset_left_nothing_else(mesh, release):
+    """release_target_seen_when_stuck: when every candidate lies near a view kept visited for having shown the target,
+    the first answer is zero_gain (the caller resets the map); the plan after that reset offers those views again
+    instead of a second zero_gain, which would end the episode with steps left. Off: zero_gain again."""
+    T = lying_box_pose(0.0, 0.0, 0.0)
+    start = View.from_arrays(TABLETOP.position(50.0, 20.0))
+    occ, pts = box_scene(T, start.p)
+    params = AvplugParams(graspability_gain=True, remember_target_points=False, release_target_seen_when_stuck=release)
+    pl = AvplugPlanner(TABLETOP, mesh, params)
+    pl.reset(start)
+    first = pl.plan(occ, pts, start, np.random.default_rng(0))
+    assert first.status == 'ok' and not first.info['target_seen_released']
+    # every candidate of this situation has shown the target (as if visited one by one without a grasp)
+    for p, c in zip(first.info['candidate_positions'], first.info['candidate_look_at']):
+        pl._target_seen.add(View.from_arrays(p, c))
+    stuck = pl.plan(occ, pts, start, np.random.default_rng(0))
+    assert stuck.status == 'zero_gain' and not stuck.info['target_seen_released']
+    after_reset = pl.plan(occ, pts, start, np.random.default_rng(0))
+    if release:
+        assert after_reset.status == 'ok' and after_reset.info['target_seen_released']
+        assert after_reset.best == first.best  # the same situation, the same ranking once nothing is held back
+        assert len(pl._target_seen) == 0
+    else:
+        assert after_reset.status == 'zero_gain' and not after_reset.info['target_seen_released']
+
+
 def test_planner_graspability_registers_once_while_the_points_fit(mesh):
     T = lying_box_pose(0.02, -0.01, 25.0)
     camera = TABLETOP.position(50.0, 20.0)

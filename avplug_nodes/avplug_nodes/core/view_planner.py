@@ -62,6 +62,10 @@ One ``plan`` call, on the occupancy map M of the current episode (states -1 unkn
      recoveries: the target was seen from there without a grasp, and a map reset changes neither. Without it, once
      the target's graspable side lay outside what the planner expected, the views after each reset repeated the
      ones before it until H (5 counter rollouts of the 2026-12-23 Table 4.1 sweep, 7-58 resets each).
+     ``release_target_seen_when_stuck`` (default on, since 2026-12-24): when the plan right after a map reset still
+     finds no view but those, they are offered again instead of answering ``zero_gain`` a second time, which ends
+     the episode ("no view left") with steps left; a second look from there sees another frame (a noisy sensor's
+     new draw, a map rebuilt since the reset), and the episode runs on to H at worst.
    ``target_views=False, min_revisit_angle_deg=0`` is the seed's plain behaviour.
 7. Resolution is the episode's map choice: ``avplug_nodes.core.episode.choose_resolution`` (seed §4: 1 cm fully
    occluded, 3 cm otherwise).
@@ -161,6 +165,9 @@ class AvplugParams:
                                               '(deg)', low=0.0, high=180.0, high_open=True)
     keep_target_seen_visits: bool = param(True, 'a visited view whose frame showed the target (and no grasp) stays '
                                                 'visited for the whole episode, through map resets (step 6)')
+    release_target_seen_when_stuck: bool = param(True, 'when a map reset leaves no view but those kept visited for '
+                                                       'having shown the target, offer them again rather than end '
+                                                       'the episode with steps left (step 6)')
     # step 8: the graspability gain (on by default; off: steps 1-7 exactly, the seed's AVPLUG)
     graspability_gain: bool = param(True, 'step 8: add the expected graspable target area G of each view to the '
                                            'objective, and views aimed along the target surface normals')
@@ -278,6 +285,7 @@ class AvplugPlanner:
         self._visited = VisitedViews(params.min_revisit_angle_deg)  # since the last recovery
         self._refused = VisitedViews(max(params.min_revisit_angle_deg, REFUSED_VIEW_ANGLE_DEG))  # whole episode
         self._target_seen = VisitedViews(params.min_revisit_angle_deg)  # whole episode (keep_target_seen_visits)
+        self._answered_zero_gain = False  # the last plan asked for a recovery (the map has been reset since)
         self.grasp_model: Optional[grasp_gain.GraspabilityModel] = None
         if params.graspability_gain:  # step 8: the mesh's graspable surface (cached per mesh) and its registrar
             self.grasp_model = grasp_gain.graspability_model(target_mesh, params.graspability_elements, grasp_params)
@@ -295,6 +303,7 @@ class AvplugPlanner:
         self._visited.add(initial_view)
         self._refused.clear()
         self._target_seen.clear()
+        self._answered_zero_gain = False
         self._clear_grasp_memory()
 
     def note_refused(self, view: View) -> None:
@@ -692,18 +701,21 @@ class AvplugPlanner:
             # not graspable from here, and a map reset changes neither (without this, the views after each
             # recovery repeated those before it until H: issue 11's counter rollouts that only AVPLUG failed)
             self._target_seen.add(current_view)
+        scores = self.objective(gains + p.graspability_weight * G if p.graspability_gain else gains, P, current_view)
         fresh = ~self.visited_mask(P, C)
         info['num_revisits_dropped'] = int((~fresh).sum())
-        if p.graspability_gain:
-            scores = self.objective(gains + p.graspability_weight * G, P, current_view)
-            useful = np.nonzero(fresh & ((gains > 0.0) | (G > 0.0)))[0]
-        else:
-            scores = self.objective(gains, P, current_view)
-            useful = np.nonzero(fresh & (gains > 0.0))[0]
-        info['target_views_zero_gain'] = False
-        if len(useful) == 0 and (fresh & is_target).any():
-            useful = np.nonzero(fresh & is_target)[0]  # step 6: a new direction onto the target instead of a reset
-            info['target_views_zero_gain'] = True
+        useful, info['target_views_zero_gain'] = self._useful(fresh, gains, G, is_target)
+        info['target_seen_released'] = False
+        if (len(useful) == 0 and self._answered_zero_gain and p.release_target_seen_when_stuck
+                and len(self._target_seen)):
+            # step 6's last resort: the map was reset after our last answer and still only views kept visited for
+            # having shown the target are left. Ending here would give up with steps left, while a second look from
+            # one of them still sees another frame (a noisy sensor's, or a map rebuilt since), so they are
+            # offered again, as after any other recovery.
+            self._target_seen.clear()
+            fresh = ~self.visited_mask(P, C)
+            useful, info['target_views_zero_gain'] = self._useful(fresh, gains, G, is_target)
+            info['target_seen_released'] = True
         if p.graspability_gain:
             order = useful[np.lexsort((-gains[useful], -G[useful], -scores[useful]))][: p.max_ranked_views]
             info['candidate_graspability'] = G
@@ -726,9 +738,21 @@ class AvplugPlanner:
         info['candidate_is_target_view'] = is_target
         info['locations'] = U
         info['chosen_is_target_view'] = bool(len(order) and is_target[order[0]])
+        self._answered_zero_gain = len(order) == 0
         if len(order) == 0:
             # recovery: the caller resets the map; visits before it no longer count, except where the camera is
             self._visited.clear(keep_last=current_view is not None)
             return ViewPlan('zero_gain', [], np.zeros(0), np.zeros(0), timings, info)
         views = [View.from_arrays(P[i], C[i]) for i in order]
         return ViewPlan('ok', views, gains[order], scores[order], timings, info)
+
+    def _useful(self, fresh: np.ndarray, gains: np.ndarray, G: np.ndarray,
+                is_target: np.ndarray) -> tuple[np.ndarray, bool]:
+        """(indices of the candidates worth ranking, whether they are step 6's zero-gain target views): the fresh
+        ones with a positive gain (Delta I, or G with the graspability gain); none such but fresh target views: those
+        (a new direction onto the target instead of a reset)."""
+        positive = (gains > 0.0) | (G > 0.0) if self.params.graspability_gain else gains > 0.0
+        useful = np.nonzero(fresh & positive)[0]
+        if len(useful) == 0 and (fresh & is_target).any():
+            return np.nonzero(fresh & is_target)[0], True
+        return useful, False
