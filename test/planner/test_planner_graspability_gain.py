@@ -367,18 +367,24 @@ def test_planner_graspability_respects_refused_and_visited_views(mesh):
     assert not pl._visited.mask(np.array([v.p for v in third.views]), np.array([v.c for v in third.views])).any()
 
 
+def _planner_at_a_lying_box(mesh, **params):
+    """(box pose, start view, map, target points seen from it, planner with the gain and ``params``, its first plan)
+    for the step-6 tests: a box lying at the worksurface centre seen from (theta 50, phi 20)."""
+    T = lying_box_pose(0.0, 0.0, 0.0)
+    start = View.from_arrays(TABLETOP.position(50.0, 20.0))
+    occ, pts = box_scene(T, start.p)
+    pl = AvplugPlanner(TABLETOP, mesh, AvplugParams(graspability_gain=True, remember_target_points=False, **params))
+    pl.reset(start)
+    return T, start, occ, pts, pl, pl.plan(occ, pts, start, np.random.default_rng(0))
+
+
 @pytest.mark.parametrize('keep', [True, False])
 def test_planner_a_view_that_showed_the_target_is_not_offered_again_after_a_recovery(mesh, keep):
     """keep_target_seen_visits: the planner is asked only when no grasp cleared the threshold, so a view whose frame
     showed the target is a fruitless one; it stays visited through the zero-gain recovery (which forgets the other
     visits). Off, the same plan as before the recovery comes back (the loop of issue 11's counter rollouts)."""
-    T = lying_box_pose(0.0, 0.0, 0.0)
-    start = View.from_arrays(TABLETOP.position(50.0, 20.0))
-    occ, pts_start = box_scene(T, start.p)
-    params = AvplugParams(graspability_gain=True, remember_target_points=False, keep_target_seen_visits=keep)
-    pl = AvplugPlanner(TABLETOP, mesh, params)
-    pl.reset(start)
-    first = pl.plan(occ, pts_start, start, np.random.default_rng(0))
+    T, start, occ, pts_start, pl, first = _planner_at_a_lying_box(mesh, keep_target_seen_visits=keep)
+    params = pl.params
     assert first.status == 'ok'
     fruitless = first.best  # the camera goes there, sees the box, and the grasp planner finds nothing
     _, pts_there = box_scene(T, fruitless.p)
@@ -402,13 +408,7 @@ def test_planner_offers_views_that_showed_the_target_again_only_when_a_reset_lef
     """release_target_seen_when_stuck: when every candidate lies near a view kept visited for having shown the target,
     the first answer is zero_gain (the caller resets the map); the plan after that reset offers those views again
     instead of a second zero_gain, which would end the episode with steps left. Off: zero_gain again."""
-    T = lying_box_pose(0.0, 0.0, 0.0)
-    start = View.from_arrays(TABLETOP.position(50.0, 20.0))
-    occ, pts = box_scene(T, start.p)
-    params = AvplugParams(graspability_gain=True, remember_target_points=False, release_target_seen_when_stuck=release)
-    pl = AvplugPlanner(TABLETOP, mesh, params)
-    pl.reset(start)
-    first = pl.plan(occ, pts, start, np.random.default_rng(0))
+    _, start, occ, pts, pl, first = _planner_at_a_lying_box(mesh, release_target_seen_when_stuck=release)
     assert first.status == 'ok' and not first.info['target_seen_released']
     # every candidate of this situation has shown the target (as if visited one by one without a grasp)
     for p, c in zip(first.info['candidate_positions'], first.info['candidate_look_at']):
