@@ -74,8 +74,9 @@ def main(argv=None) -> int:
     summary = data.get('summary', {})
     records = [r for r in data['rollouts'] if r['policy'] == args.policy]
     affected = [r for r in records if (r.get('failure') or '').startswith(args.failure_prefix)]
+    affected_ids = {id(r) for r in affected}
     # the strongest check: rollouts that went through map recoveries (the path the release sits on) first
-    others = sorted((r for r in records if r not in affected), key=lambda r: -int(r.get('recoveries') or 0))
+    others = sorted((r for r in records if id(r) not in affected_ids), key=lambda r: -int(r.get('recoveries') or 0))
     others = others[:args.check_unaffected]
     jobs = [(r, True) for r in affected] + [(r, False) for r in others]
     configs = [rollout_config(r, summary) for r, _ in jobs]

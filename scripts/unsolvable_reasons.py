@@ -59,14 +59,16 @@ def pose_funnel(oracle, frame, checks: int) -> tuple[str, Counter]:
         return 'none_within_psi', blockers
     if not match.graspable:
         return 'none_robust', blockers
-    scene = oracle.world.scene
+    scene, surface = oracle.world.scene, oracle.surface
     approach_only = dataclasses.replace(oracle.execution, lift_m=0.0)
     for g in match.suction_grasps()[:checks]:
-        why = tool_path_blocked(scene, g, frame.T_world_camera, approach_only, oracle.surface)
-        if why is None:
-            why = tool_path_blocked(scene, g, frame.T_world_camera, oracle.execution, oracle.surface)
+        why = tool_path_blocked(scene, g, frame.T_world_camera, oracle.execution, surface)
         if why is None:
             return 'free', Counter()
+        if why.startswith('lift'):
+            # the whole path's first block is a lift's: an approach blocked farther along the scene's bodies counts
+            # first (an 'approach' answer already is the approach-only check's: no body before it touched either)
+            why = tool_path_blocked(scene, g, frame.T_world_camera, approach_only, surface) or why
         blockers[blocker(why)] += 1
     return 'all_blocked', blockers
 

@@ -82,8 +82,9 @@ class SimGraspOracle:
                       'low_quality': int((match.visible & match.aligned & ~match.robust).sum())}
         candidates = match.suction_grasps()
         blocked = 0
+        surface = self.surface
         for g in candidates[:MAX_PATH_CHECKS]:
-            if tool_path_blocked(scene, g, frame.T_world_camera, self.execution, self.surface) is None:
+            if tool_path_blocked(scene, g, frame.T_world_camera, self.execution, surface) is None:
                 rejections['collision'] = blocked
                 rejections['outranked'] = len(candidates) - blocked - 1
                 return GraspPlanResult('ok', g, {k: v for k, v in rejections.items() if v}, n, thr)
