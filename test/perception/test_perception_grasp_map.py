@@ -365,7 +365,7 @@ def test_grasp_occupied_voxels_the_frame_does_not_hold_block_without_the_half_vo
     from avplug_nodes.core.suction_grasp import _map_obstacle_blocks
 
     slab = _slab_with_hole()
-    r, _ = _plan(frame, slab)
+    r, _ = _plan(frame, slab, map_see_through=False)  # the frame sees through the slab: not asked here
     assert r.status == 'no_grasp' and r.rejections.get('approach_blocked_occupied', 0) > 0, r.rejections
     assert _plan(frame, slab, map_exact_where_unseen=False)[0].status == 'ok'
     own = _frame_map(frame, 0.03)
@@ -378,10 +378,108 @@ def test_grasp_occupied_voxels_the_frame_does_not_hold_block_without_the_half_vo
     contact = np.array([[0.0, 0.0, 0.05]])
     camera = np.array([0.01, 0.0, 0.45])
     inside = np.array([[0.05, 0.03, 0.265]])
-    seen_c, _, _, res, blind_c, _ = _map_obstacle_blocks(slab, GripperModel(), contact, camera, p, np.zeros((0, 3)),
-                                                         None, inside)
+    seen_c, _, _, res, blind_c = _map_obstacle_blocks(slab, GripperModel(), contact, camera, p, np.zeros((0, 3)),
+                                                      None, inside)[:5]
     voxel = slab.origin_m + (np.floor((inside[0] - slab.origin_m) / res) + 0.5) * res
     assert len(seen_c.points) == 1 and np.allclose(seen_c.points[0], voxel)
     assert len(blind_c.points) > 10 and not np.any(np.all(np.isclose(blind_c.points, voxel), axis=1))
-    all_c, _, _, _, none_c, _ = _map_obstacle_blocks(slab, GripperModel(), contact, camera, p, np.zeros((0, 3)))
+    all_c, _, _, _, none_c = _map_obstacle_blocks(slab, GripperModel(), contact, camera, p, np.zeros((0, 3)))[:5]
     assert len(none_c.points) == 0 and len(all_c.points) == len(blind_c.points) + 1
+
+
+def _without_returns_off_target(frame):
+    """The frame with no return wherever it sees anything but the target (a dropout everywhere else)."""
+    import dataclasses
+
+    depth = frame.depth_m.copy()
+    depth[~frame.target_mask_gt] = np.nan
+    return dataclasses.replace(frame, depth_m=depth)
+
+
+def test_grasp_occupied_voxels_the_frame_sees_through_count_as_checked():
+    """``map_see_through`` (default): the slab lies only in the map (an earlier view's stale voxels); every ray of
+    the current frame through its voxels returns from the table or the box beyond them (the table fills the image
+    here), so the frame has checked them and the grasp through the hole plans as without the slab. Where the frame
+    has no return (the table's pixels dropped) nothing checks the slab's voxels, and they block as unseen cubes
+    again."""
+    scene = SyntheticScene()
+    scene.add_box((1.2, 1.2, 0.02), (0.0, 0.0, -0.01), GREY)
+    scene.add_box((0.08, 0.06, 0.05), (0.0, 0.0, 0.025), RED, is_target=True)
+    frame = scene.render(look_at_pose(np.array([0.01, 0.0, 0.45]), np.array([0.0, 0.0, 0.05])))
+    assert np.isfinite(frame.depth_m).all()
+    slab = _slab_with_hole()
+    free = _plan(frame, _free_map(0.03)[0])[0]
+    r, _ = _plan(frame, slab)
+    assert r.status == 'ok', r.rejections
+    assert np.allclose(r.best.contact_world, _plan(frame, slab, map_exact_where_unseen=False)[0].best.contact_world)
+    assert free.status == 'ok'
+    holes = _without_returns_off_target(frame)
+    assert _plan(holes, _free_map(0.03)[0])[0].status == 'ok'  # the holes alone stop nothing without a near limit
+    h, _ = _plan(holes, slab)
+    assert h.status == 'no_grasp' and h.rejections.get('approach_blocked_occupied', 0) > 0, h.rejections
+
+
+def test_grasp_cubes_seen_through_need_every_ray_to_return_beyond_them():
+    """``cubes_seen_through``: a cube in front of a wall is seen through; one at the wall (within the tolerance
+    plus three sigma of the noise), one over a dropout, one partly outside the image or behind the camera is not."""
+    from avplug_nodes.core.suction_grasp import cubes_seen_through
+    from avplug_nodes.core.types import CameraIntrinsics
+
+    K = CameraIntrinsics(640, 480, 570.0, 570.0, 319.5, 239.5)
+    wall = np.full((480, 640), 1.0, dtype=np.float32)
+    T = np.eye(4)
+    lo = np.array([[-0.015, -0.015, 0.50],   # in front of the wall
+                   [-0.015, -0.015, 0.965],  # far side 5 mm before the wall: inside tolerance + 3 sigma
+                   [0.40, -0.015, 0.50],     # partly outside the image
+                   [-0.015, -0.015, -0.01],  # around the camera
+                   [0.10, 0.10, 0.40]])      # in front of the wall, off axis
+    assert cubes_seen_through(lo, 0.03, wall, K, T).tolist() == [True, True, False, False, True]
+    assert cubes_seen_through(lo, 0.03, wall, K, T, noise_base_m=0.002).tolist() == [True, False, False, False,
+                                                                                      True]
+    dropout = wall.copy()
+    dropout[238:241, 318:321] = np.nan  # a few pixels on the optical axis, behind the first two cubes
+    assert cubes_seen_through(lo, 0.03, dropout, K, T, stride_px=1).tolist() == [False, False, False, False, True]
+    # moving the camera moves the cubes with it
+    T2 = np.eye(4)
+    T2[:3, 3] = (0.2, 0.0, 0.1)
+    assert cubes_seen_through(lo + T2[:3, 3], 0.03, wall, K, T2).tolist() == [True, True, False, False, True]
+
+
+def test_grasp_a_voxel_the_frame_sees_through_in_part_keeps_only_its_hidden_cells():
+    """``map_see_through_cell_m`` (1 cm): a 3 cm slab voxel behind which a few pixels returned nothing is split into
+    27 cells; those whose rays all returned beyond them count as checked, the few behind the dropout stay, as cells,
+    and the voxel itself is in neither voxel set. With whole voxels only (0) the voxel stays unseen as a whole."""
+    from functools import partial
+
+    from avplug_nodes.core.suction_grasp import _map_obstacle_blocks, cubes_seen_through
+
+    scene = SyntheticScene()
+    scene.add_box((1.2, 1.2, 0.02), (0.0, 0.0, -0.01), GREY)
+    scene.add_box((0.08, 0.06, 0.05), (0.0, 0.0, 0.025), RED, is_target=True)
+    frame = scene.render(look_at_pose(np.array([0.01, 0.0, 0.45]), np.array([0.0, 0.0, 0.05])))
+    slab = _slab_with_hole()
+    res = slab.resolution_m
+    voxel_lo = slab.origin_m + np.array(_index(slab, (0.0, -0.06, 0.27))) * res
+    centre_cam = np.linalg.inv(frame.T_world_camera) @ np.r_[voxel_lo + 0.5 * res, 1.0]
+    u = int(round(frame.intrinsics.fx * centre_cam[0] / centre_cam[2] + frame.intrinsics.cx))
+    v = int(round(frame.intrinsics.fy * centre_cam[1] / centre_cam[2] + frame.intrinsics.cy))
+    depth = frame.depth_m.copy()
+    depth[v - 3:v + 4, u - 3:u + 4] = np.nan  # a dropout behind the voxel's middle
+    see = partial(cubes_seen_through, depth_m=depth, intrinsics=frame.intrinsics,
+                  T_world_camera=frame.T_world_camera)
+    contact, camera = np.array([[0.0, 0.0, 0.05]]), frame.T_world_camera[:3, 3]
+    cloud = depth_to_world_points(depth, frame.intrinsics, frame.T_world_camera)
+
+    def classify(**params):
+        return _map_obstacle_blocks(slab, GripperModel(), contact, camera, SuctionGraspParams(**params),
+                                    np.zeros((0, 3)), None, cloud, lambda lo, edge: see(lo, edge))
+
+    checked, _, _, _, blind, _, cells, _ = classify()
+    in_voxel = np.all((cells.points >= voxel_lo) & (cells.points <= voxel_lo + res), axis=1)
+    assert 0 < in_voxel.sum() < 27
+    voxel_centre = voxel_lo + 0.5 * res
+    for blocks in (checked, blind):
+        assert not np.any(np.all(np.isclose(blocks.points, voxel_centre), axis=1))
+    _, _, _, _, blind_whole, _, cells_whole, _ = classify(map_see_through_cell_m=0.0)
+    assert len(cells_whole.points) == 0
+    assert np.any(np.all(np.isclose(blind_whole.points, voxel_centre), axis=1))

@@ -318,6 +318,19 @@ class SuctionGraspParams:
                                                "current cloud checks the surface exactly. Off: only "
                                                "voxels nearer than sensor_near_m are tested apart, with the "
                                                "gripper shrunk by map_margin_m")
+    map_see_through: bool = param(True, "map_exact_where_unseen: an occupied voxel that holds no point of the "
+                                        "current cloud but that every ray of this frame through it (every "
+                                        "collision_stride_px-th pixel) passes, returning beyond it, counts as "
+                                        "checked by the current cloud: this frame sees through it, so nothing there "
+                                        "faces the camera (a stale voxel: depth noise or a silhouette's flying "
+                                        "pixels in an earlier view, or a corner another view clipped)")
+    map_see_through_cell_m: float = param(0.01, "map_see_through: a voxel this frame sees through only in part is "
+                                                 "split into cells of at most this edge; the cells it sees through "
+                                                 "count as checked, the others block as unseen cubes of their own "
+                                                 "edge (m); 0 = whole voxels only", low=0.0)
+    map_see_through_tol_m: float = param(0.002, "map_see_through: a ray passes a voxel when its return lies this "
+                                                "much plus 3 sigma of the axial noise (depth_noise_base_m, ...) "
+                                                "beyond the voxel's far side along it (m)", low=0.0)
     sensor_near_m: float = param(0.0, "the depth sensor's near limit (m; Fetch's Primesense Carmine 1.09: 0.35): a "
                                       "surface closer than this returns nothing, so the rays of large no-return "
                                       "regions are obstacles from the tool's lip out to this depth; 0 = off",
@@ -788,6 +801,85 @@ def no_return_points(depth_m: np.ndarray, intrinsics: CameraIntrinsics, near_m: 
                      np.broadcast_to(z, (x.size, z.size))], axis=-1).reshape(-1, 3)
 
 
+@numba.njit(cache=True)
+def _cubes_seen_through(lo_world, edge_m, depth, fx, fy, cx, cy, R_wc, t_wc, stride, tol_m, noise_base_m,
+                        noise_quad_m_per_m2, noise_z0_m, out):
+    """``out[i]``: every ``stride``-th pixel ray that meets the axis-aligned cube of edge ``edge_m`` at
+    ``lo_world[i]`` (its low corner, world, metres) returns beyond the cube's far side by ``tol_m`` + 3 sigma(z),
+    at least one ray meets it, and the cube projects wholly into the image, in front of the camera
+    (``cubes_seen_through``). Slab test per ray; the ray's parameter is the camera's z (its direction has z = 1)."""
+    h, w = depth.shape
+    for i in range(lo_world.shape[0]):
+        out[i] = False
+        umin, umax, vmin, vmax = np.inf, -np.inf, np.inf, -np.inf
+        behind = False
+        for c in range(8):
+            q0 = lo_world[i, 0] + edge_m * (c & 1) - t_wc[0]
+            q1 = lo_world[i, 1] + edge_m * ((c >> 1) & 1) - t_wc[1]
+            q2 = lo_world[i, 2] + edge_m * ((c >> 2) & 1) - t_wc[2]
+            x = R_wc[0, 0] * q0 + R_wc[1, 0] * q1 + R_wc[2, 0] * q2
+            y = R_wc[0, 1] * q0 + R_wc[1, 1] * q1 + R_wc[2, 1] * q2
+            z = R_wc[0, 2] * q0 + R_wc[1, 2] * q1 + R_wc[2, 2] * q2
+            if z <= 1e-6:
+                behind = True
+                break
+            u, v = fx * x / z + cx, fy * y / z + cy
+            umin, umax = min(umin, u), max(umax, u)
+            vmin, vmax = min(vmin, v), max(vmax, v)
+        if behind or umin < 0.0 or vmin < 0.0 or umax > w - 1 or vmax > h - 1:
+            continue  # part of the cube lies outside what this frame can see
+        u0, v0 = int(np.ceil(umin / stride)) * stride, int(np.ceil(vmin / stride)) * stride
+        hits = 0
+        passed = True
+        for v in range(v0, int(vmax) + 1, stride):
+            if not passed:
+                break
+            for u in range(u0, int(umax) + 1, stride):
+                dxc, dyc = (u - cx) / fx, (v - cy) / fy
+                tmin, tmax = 0.0, np.inf
+                for k in range(3):
+                    d = R_wc[k, 0] * dxc + R_wc[k, 1] * dyc + R_wc[k, 2]
+                    lo = lo_world[i, k] - t_wc[k]
+                    hi = lo + edge_m
+                    if abs(d) < 1e-12:
+                        if lo > 0.0 or hi < 0.0:
+                            tmax = -1.0
+                            break
+                        continue
+                    t1, t2 = lo / d, hi / d
+                    tmin, tmax = max(tmin, min(t1, t2)), min(tmax, max(t1, t2))
+                if tmax <= tmin:
+                    continue  # this ray misses the cube
+                hits += 1
+                z = depth[v, u]
+                sigma = noise_base_m + noise_quad_m_per_m2 * (tmax - noise_z0_m) ** 2
+                if not (z > tmax + tol_m + 3.0 * sigma and z < np.inf):  # nan and no return fail too
+                    passed = False
+                    break
+        out[i] = passed and hits > 0
+
+
+def cubes_seen_through(lo_corners_world: np.ndarray, edge_m: float, depth_m: np.ndarray,
+                       intrinsics: CameraIntrinsics, T_world_camera: np.ndarray, stride_px: int = 2,
+                       tol_m: float = 0.002, noise_base_m: float = 0.0, noise_quad_m_per_m2: float = 0.0,
+                       noise_z0_m: float = 0.4) -> np.ndarray:
+    """(N,) bool: which axis-aligned cubes (low corners ``lo_corners_world``, world frame, edge ``edge_m``, metres)
+    this depth frame sees through: every ``stride_px``-th pixel ray that meets a cube returns farther than the
+    cube's far side along it by ``tol_m`` plus three sigma of the axial noise sigma(z) = base + quad (z - z0)^2
+    (z: the ray's camera depth where it leaves the cube), and the cube projects wholly into the image. No return
+    (0, NaN, inf) along a ray through the cube fails it: a dropout, a shadow or a surface nearer than the sensor's
+    near limit says nothing about the space."""
+    lo = np.ascontiguousarray(np.asarray(lo_corners_world, dtype=np.float64).reshape(-1, 3))
+    out = np.zeros(len(lo), dtype=np.bool_)
+    if len(lo):
+        T = np.asarray(T_world_camera, dtype=np.float64)
+        _cubes_seen_through(lo, float(edge_m), np.require(depth_m, np.float32, ('C',)), float(intrinsics.fx),
+                            float(intrinsics.fy), float(intrinsics.cx), float(intrinsics.cy),
+                            np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]), int(stride_px),
+                            float(tol_m), float(noise_base_m), float(noise_quad_m_per_m2), float(noise_z0_m), out)
+    return out
+
+
 def _in_blind_zone(blind_zone: Optional[tuple], points_world: np.ndarray) -> np.ndarray:
     """(N,) bool: which points (world, metres) lie nearer than the blind zone's depth limit along the view's optical
     axis (``blind_zone``: the axis n, n . camera and the limit, metres; None: no blind zone, all False)."""
@@ -798,16 +890,27 @@ def _in_blind_zone(blind_zone: Optional[tuple], points_world: np.ndarray) -> np.
     return pts @ n_cam - n_dot_cam < depth_limit_m
 
 
+def _see_through_cell_edge_m(res_m: float, p: 'SuctionGraspParams') -> float:
+    """The edge of the cells a voxel of edge ``res_m`` splits into (``map_see_through_cell_m``; the voxel's own edge
+    when that is 0 or not smaller)."""
+    n_cell = int(np.ceil(res_m / p.map_see_through_cell_m - 1e-9)) if p.map_see_through_cell_m > 0.0 else 1
+    return res_m / max(n_cell, 1)
+
+
 def _map_obstacle_blocks(occupancy, gripper: GripperModel, contacts_world: np.ndarray, camera_m: np.ndarray,
                          p: 'SuctionGraspParams', target_points_world: np.ndarray,
-                         blind_zone: Optional[tuple] = None, cloud_world: Optional[np.ndarray] = None):
+                         blind_zone: Optional[tuple] = None, cloud_world: Optional[np.ndarray] = None,
+                         seen_through=None):
     """(occupied, occupied without the target's voxels, unknown obstacles, resolution, occupied where the current
-    frame is blind, the same without the target's voxels) of the map, as voxel-centre ``PointBlocks``, within reach
+    frame is blind, the same without the target's voxels, the hidden cells of voxels it sees through in part, the
+    same without the target's voxels) of the map, as voxel- or cell-centre ``PointBlocks``, within reach
     of these grasps (``MapSweeps``). An occupied voxel goes to the last two sets instead of the first two when the
     current cloud cannot check it: its centre lies nearer than the depth limit along the optical axis
     (``blind_zone``: the axis n, n . camera and the limit, metres; None: no near limit), or the current cloud
     (``cloud_world``, world, metres; None: every voxel outside the blind zone counts as checked) has no point in
-    it."""
+    it. ``seen_through`` (None: off): a function of (low corners, edge) giving which cubes the current frame
+    sees through (``cubes_seen_through``); such a voxel counts as checked (``map_see_through``), and one it sees
+    through in part becomes the cells of edge <= ``map_see_through_cell_m`` it does not see through."""
     from avplug_nodes.core.occupancy_map import OCCUPIED, UNKNOWN
 
     res = float(occupancy.resolution_m)
@@ -840,17 +943,42 @@ def _map_obstacle_blocks(occupancy, gripper: GripperModel, contacts_world: np.nd
         fi = fi[np.all((fi >= 0) & (fi < np.array(sub.shape)), axis=1)]
         seen[fi[:, 0], fi[:, 1], fi[:, 2]] = True
         blind |= occupied & ~seen
+    split = np.zeros_like(occupied)
+    cells, cells_lift = np.zeros((0, 3)), np.zeros((0, 3))
+    if seen_through is not None and blind.any():  # what this frame sees through, it has checked
+        bi = np.argwhere(blind)
+        lo_v = sub_corner + bi * res
+        clear = seen_through(lo_v, res)
+        edge = _see_through_cell_edge_m(res, p)
+        n_cell = int(round(res / edge))
+        if n_cell > 1 and not clear.all():
+            rest = np.flatnonzero(~clear)
+            offsets = np.stack(np.meshgrid(*[np.arange(n_cell)] * 3, indexing='ij'), axis=-1).reshape(-1, 3) * edge
+            lo_c = lo_v[rest][:, None, :] + offsets[None]
+            clear_c = seen_through(lo_c.reshape(-1, 3), edge).reshape(len(rest), -1)
+            part = clear_c.any(axis=1) & ~clear_c.all(axis=1)  # seen through in part: its hidden cells stay
+            clear[rest[clear_c.all(axis=1)]] = True
+            pv = bi[rest[part]]
+            split[pv[:, 0], pv[:, 1], pv[:, 2]] = True
+            hidden = ~clear_c[part]
+            cells = lo_c[part][hidden] + 0.5 * edge
+            lift_parent = np.repeat(occupied_lift[pv[:, 0], pv[:, 1], pv[:, 2]], hidden.sum(axis=1))
+            cells_lift = cells[lift_parent]
+        cv = bi[clear]
+        blind[cv[:, 0], cv[:, 1], cv[:, 2]] = False
+    blind &= ~split
     if p.map_unknown == 'none':
         unknown = np.zeros_like(occupied)
     elif p.map_unknown == 'all':
         unknown = sub == UNKNOWN
     else:
         unknown = (sub == UNKNOWN) & _dilate(occupied, k)
-    return (PointBlocks.from_voxels(occupied & ~blind, sub_corner, res),
-            PointBlocks.from_voxels(occupied_lift & ~blind, sub_corner, res),
+    return (PointBlocks.from_voxels(occupied & ~blind & ~split, sub_corner, res),
+            PointBlocks.from_voxels(occupied_lift & ~blind & ~split, sub_corner, res),
             PointBlocks.from_voxels(unknown, sub_corner, res), res,
             PointBlocks.from_voxels(occupied & blind, sub_corner, res),
-            PointBlocks.from_voxels(occupied_lift & blind, sub_corner, res))
+            PointBlocks.from_voxels(occupied_lift & blind, sub_corner, res),
+            PointBlocks.build(cells), PointBlocks.build(cells_lift))
 
 
 @dataclass
@@ -913,6 +1041,9 @@ class MapSweeps:
     voxel_shrink_m: float
     occupied_blind: PointBlocks
     occupied_lift_blind: PointBlocks
+    occupied_cells: PointBlocks  # the hidden cells of voxels the current frame sees through in part
+    occupied_lift_cells: PointBlocks
+    cell_shrink_m: float
     blind_zone: Optional[tuple]  # (optical axis, axis . camera, depth limit) or None: no near limit
     blind_shrink_m: float
     blind_lift_shrink_m: float
@@ -922,21 +1053,24 @@ class MapSweeps:
               standoffs: np.ndarray, p: 'SuctionGraspParams', T_world_camera: np.ndarray,
               target_points_world: np.ndarray, workcell: Optional[PointBlocks],
               no_return_world: Optional[np.ndarray] = None,
-              cloud_world: Optional[np.ndarray] = None) -> 'MapSweeps':
+              cloud_world: Optional[np.ndarray] = None, seen_through=None) -> 'MapSweeps':
         """The obstacle sets for these candidates (occupancy None: the workcell only; ``no_return_world``: the
         points of ``no_return_points`` in the world, or None; ``cloud_world``: the current cloud in the world,
-        whose voxels keep the half-voxel shrink, or None: every voxel outside the blind zone keeps it)."""
+        whose voxels keep the half-voxel shrink, or None: every voxel outside the blind zone keeps it;
+        ``seen_through``: which cubes the current frame sees through, which keep it too, or None)."""
         T_wc = np.asarray(T_world_camera, dtype=np.float64)
         cam, n_cam = T_wc[:3, 3], T_wc[:3, 2]
         R_t = np.transpose(Rs_world, (0, 2, 1))
         empty = PointBlocks(np.zeros((0, 3)), np.zeros(1, np.int64), np.zeros((0, 3)), 0.0)
-        occupied = occupied_lift = unknown = occupied_blind = occupied_lift_blind = empty
+        occupied = occupied_lift = unknown = occupied_blind = occupied_lift_blind = cells = cells_lift = empty
         res = 0.0 if occupancy is None else float(occupancy.resolution_m)
         blind_zone = ((n_cam, float(n_cam @ cam), float(p.sensor_near_m) + 0.5 * np.sqrt(3.0) * res)
                       if p.sensor_near_m > 0.0 else None)
         if occupancy is not None:
-            occupied, occupied_lift, unknown, res, occupied_blind, occupied_lift_blind = _map_obstacle_blocks(
-                occupancy, gripper, contacts_world, cam, p, target_points_world, blind_zone, cloud_world)
+            (occupied, occupied_lift, unknown, res, occupied_blind, occupied_lift_blind, cells,
+             cells_lift) = _map_obstacle_blocks(
+                occupancy, gripper, contacts_world, cam, p, target_points_world, blind_zone, cloud_world,
+                seen_through)
         # at the view the camera (the camera body's front face) is at the view pose, so the lip is cup + shaft ahead
         # of it: the approach the robot really sweeps starts there (the cloud check starts at the camera, harmless
         # for points, which are never behind it; for known faces and voxels it would test where the robot is now)
@@ -948,7 +1082,8 @@ class MapSweeps:
                          workcell if workcell is not None else empty, occupied, occupied_lift, unknown, no_return,
                          (n_cam, float(n_cam @ cam)), float(p.contact_patch_radius_m),
                          float(p.contact_patch_radius_m) + 0.5 * np.sqrt(3.0) * res,
-                         float(p.map_margin_m) + 0.5 * res, occupied_blind, occupied_lift_blind, blind_zone,
+                         float(p.map_margin_m) + 0.5 * res, occupied_blind, occupied_lift_blind, cells,
+                         cells_lift, float(p.map_margin_m) - 0.5 * _see_through_cell_edge_m(res, p), blind_zone,
                          float(p.map_margin_m) - (0.5 * res if p.map_exact_where_unseen else 0.0),
                          float(p.map_margin_m))
 
@@ -957,24 +1092,28 @@ class MapSweeps:
         T[:3, :3], T[:3, 3] = self.Rs_world[j], self.contacts_world[j]
         return T
 
-    def _grow_and_patch(self, reason: str, blind: bool = False) -> tuple[float, float]:
+    def _grow_and_patch(self, reason: str, blind: bool | str = False) -> tuple[float, float]:
         """(grow_m, patch radius) of the sweep tested for ``reason``: workcell samples against the sweep grown by
         ``WORKCELL_GROW_M``, no-return points against the gripper itself (both surface points, outside the contact
         patch), voxel centres against the gripper shrunk by ``voxel_shrink_m`` (``blind``, occupied voxels the
-        current cloud does not check: ``blind_shrink_m``, in the lift ``blind_lift_shrink_m``) outside
-        ``exclude_radius_m``."""
+        current cloud does not check: ``blind_shrink_m``, in the lift ``blind_lift_shrink_m``; ``blind`` = 'cell',
+        the hidden cells of voxels the frame sees through in part: ``cell_shrink_m``, in the lift
+        ``blind_lift_shrink_m``) outside ``exclude_radius_m``."""
         if reason.endswith('workcell'):
             return WORKCELL_GROW_M, self.patch_radius_m
         if reason.endswith('no_return'):
             return 0.0, self.patch_radius_m
+        if blind == 'cell' and reason.endswith('occupied'):
+            return -(self.blind_lift_shrink_m if reason.startswith('lift') else self.cell_shrink_m), \
+                self.exclude_radius_m
         if blind and reason.endswith('occupied'):
             return -(self.blind_lift_shrink_m if reason.startswith('lift') else self.blind_shrink_m), \
                 self.exclude_radius_m
         return -self.voxel_shrink_m, self.exclude_radius_m
 
-    def first_block(self, j: int) -> Optional[tuple[str, np.ndarray, str, bool]]:
+    def first_block(self, j: int) -> Optional[tuple[str, np.ndarray, str, bool | str]]:
         """(reason, blocking voxel centre, 'approach' | 'lift', whether it was tested as unseen by the current frame
-        with ``blind_shrink_m``) for candidate j, or None when its sweeps are free; the reasons are
+        with ``blind_shrink_m``: True, or as a hidden cell: 'cell') for candidate j, or None when its sweeps are free; the reasons are
         ``MAP_REJECTIONS``, tested in that order."""
         T = self._pose(j)
         c = self.contacts_world[j]
@@ -983,12 +1122,15 @@ class MapSweeps:
                   ('approach_blocked_occupied', self.occupied, down, self.standoffs[j], None, 'approach', False),
                   ('approach_blocked_occupied', self.occupied_blind, down, self.standoffs[j], None, 'approach',
                    True),
+                  ('approach_blocked_occupied', self.occupied_cells, down, self.standoffs[j], None, 'approach',
+                   'cell'),
                   ('approach_blocked_unknown', self.unknown, down, self.standoffs[j], self.camera_halfspace,
                    'approach', False),
                   ('approach_blocked_no_return', self.no_return, down, self.standoffs[j], None, 'approach', False),
                   ('lift_blocked_workcell', self.workcell, up, self.extraction_m, None, 'lift', False),
                   ('lift_blocked_occupied', self.occupied_lift, up, self.extraction_m, None, 'lift', False),
                   ('lift_blocked_occupied', self.occupied_lift_blind, up, self.extraction_m, None, 'lift', True),
+                  ('lift_blocked_occupied', self.occupied_lift_cells, up, self.extraction_m, None, 'lift', 'cell'),
                   ('lift_blocked_unknown', self.unknown, up, self.extraction_m, None, 'lift', False),
                   ('lift_blocked_no_return', self.no_return, up, self.extraction_m, None, 'lift', False))
         for reason, blocks, direction, length, keep, phase, blind in checks:
@@ -1000,7 +1142,8 @@ class MapSweeps:
                 return reason, blocks.points[hit].copy(), phase, blind
         return None
 
-    def point_blocks(self, candidates: np.ndarray, point: np.ndarray, reason: str, blind: bool = False) -> np.ndarray:
+    def point_blocks(self, candidates: np.ndarray, point: np.ndarray, reason: str, blind: bool | str = False
+                     ) -> np.ndarray:
         """(K,) bool: the obstacle ``point`` that blocked a better grasp for ``reason`` (``blind``: as a voxel unseen
         by the current frame, ``first_block``) lies in these candidates' sweep of the same phase, tested the same
         way."""
@@ -1231,9 +1374,15 @@ class SuctionGraspPlanner:
         if p.check_collisions and order.size and (use_map or p.workcell != 'none' or no_return_world is not None):
             cloud_world = (self._cloud_world(depth, intrinsics, T, int(p.collision_stride_px))
                            if use_map and p.map_exact_where_unseen else None)
+            seen_through = None
+            if cloud_world is not None and p.map_see_through:
+                def seen_through(lo_corners: np.ndarray, edge_m: float) -> np.ndarray:
+                    return cubes_seen_through(lo_corners, edge_m, depth, intrinsics, T, int(p.collision_stride_px),
+                                              p.map_see_through_tol_m, p.depth_noise_base_m,
+                                              p.depth_noise_quad_m_per_m2, p.depth_noise_z0_m)
             sweeps = self._map_sweeps(occupancy if use_map else None, T, contact_cam[order], approach_cam[order],
                                       P[V].astype(np.float64) @ R_wc.T + t_wc, frames, no_return_world,
-                                      cloud_world)
+                                      cloud_world, seen_through)
         chosen = -1
         remaining = np.arange(order.size)  # positions in ``order`` still to check, best first
         while remaining.size:
@@ -1331,7 +1480,7 @@ class SuctionGraspPlanner:
                     approaches_cam: np.ndarray, target_points_world: np.ndarray,
                     frames: Optional[tuple[np.ndarray, np.ndarray]] = None,
                     no_return_world: Optional[np.ndarray] = None,
-                    cloud_world: Optional[np.ndarray] = None) -> 'MapSweeps':
+                    cloud_world: Optional[np.ndarray] = None, seen_through=None) -> 'MapSweeps':
         """The step-5 checks of these (ranked) candidates against ``occupancy`` (see ``MapSweeps``); ``frames``:
         their ``_tool_frames`` when already computed."""
         p = self.params
@@ -1340,7 +1489,8 @@ class SuctionGraspPlanner:
         Rs_world = np.ascontiguousarray(np.einsum('ij,mjk->mik', R_wc, Rs))
         contacts_world = np.ascontiguousarray(contacts_cam @ R_wc.T + t_wc)
         return MapSweeps.build(occupancy, self._gripper, contacts_world, Rs_world, standoffs, p, T_world_camera,
-                               target_points_world, self._workcell, no_return_world, cloud_world)
+                               target_points_world, self._workcell, no_return_world, cloud_world,
+                               seen_through)
 
     def _first_free(self, contacts_cam: np.ndarray, approaches_cam: np.ndarray, scene: dict,
                     frames: Optional[tuple[np.ndarray, np.ndarray]] = None) -> int:
