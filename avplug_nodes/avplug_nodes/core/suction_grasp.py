@@ -1007,6 +1007,12 @@ class MapSweeps:
       beside an occluder's top mapped by an earlier view), and in the 100-rollout runs every collision left was
       one of the approach (README, issue 12). With ``map_exact_where_unseen`` off, only the blind zone's voxels
       are tested apart, against the gripper shrunk by ``map_margin_m`` alone (the planner before 2026-12-24).
+      A voxel that holds no point but that the frame sees through (``map_see_through``: every ray through it
+      returns beyond it, ``cubes_seen_through``) counts as checked; one it sees through in part is replaced by its
+      hidden cells (edge <= ``map_see_through_cell_m``), tested the same way at the cell's edge
+      (``cell_shrink_m``; in the lift ``blind_lift_shrink_m``). Why: voxels an earlier view mapped from depth
+      noise or a silhouette's flying pixels stopped grasps that come out (README, "Voxels the frame sees
+      through").
     * **Unknown** voxels (``map_unknown``: all of them, those within ``map_unknown_reach_m`` of an occupied voxel,
       i.e. the unseen side of what was seen, such as the back of an occluder, or none) block the same way. During
       the approach, unknown voxels behind the
@@ -1113,8 +1119,8 @@ class MapSweeps:
 
     def first_block(self, j: int) -> Optional[tuple[str, np.ndarray, str, bool | str]]:
         """(reason, blocking voxel centre, 'approach' | 'lift', whether it was tested as unseen by the current frame
-        with ``blind_shrink_m``: True, or as a hidden cell: 'cell') for candidate j, or None when its sweeps are free; the reasons are
-        ``MAP_REJECTIONS``, tested in that order."""
+        with ``blind_shrink_m``: True, or as a hidden cell: 'cell') for candidate j, or None when its sweeps are
+        free; the reasons are ``MAP_REJECTIONS``, tested in that order."""
         T = self._pose(j)
         c = self.contacts_world[j]
         down, up = (0.0, 0.0, -1.0), self.lift_dirs_tool[j]
