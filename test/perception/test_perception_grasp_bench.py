@@ -16,4 +16,6 @@ def test_grasp_bench_times_a_frame_whose_candidates_reach_the_sweep_checks():
     assert out['frame'] == 'SimWorld tabletop tier 1 seed 0', out
     assert out['status'] == out['status_map'] == out['status_map_unseen_off'] == 'ok', out
     qualities = [line.split('quality ')[1].split(',')[0] for line in proc.stdout.splitlines() if 'quality ' in line]
-    assert len(qualities) == 3 and len(set(qualities)) == 1, proc.stdout
+    assert len(qualities) == 5 and len(set(qualities[:3])) == 1, proc.stdout  # the map of this frame changes nothing
+    assert out['map_views'] == 4 and out['status_map_views'] in ('ok', 'no_grasp'), out
+    assert out['plan_ms_median_map_views'] > 0 and out['plan_ms_median_map_views_see_through_off'] > 0, out

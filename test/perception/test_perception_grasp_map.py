@@ -150,6 +150,9 @@ def test_grasp_map_voxel_blocks_are_the_voxel_centres_and_sweeps_agree():
     corner, res = np.array([-0.05, 0.02, 0.0]), 0.01
     blocks = PointBlocks.from_voxels(mask, corner, res)
     centres = corner + (np.argwhere(mask) + 0.5) * res
+    shuffled = PointBlocks.from_voxel_indices(rng.permutation(np.argwhere(mask)), corner, res)
+    assert np.array_equal(shuffled.points, blocks.points) and np.array_equal(shuffled.starts, blocks.starts)
+    assert np.array_equal(shuffled.centres, blocks.centres) and shuffled.radius_m == blocks.radius_m
     assert sorted(map(tuple, np.round(blocks.points, 9))) == sorted(map(tuple, np.round(centres, 9)))
     for b in range(len(blocks.centres)):  # every point lies within the block's radius of its centre
         pts = blocks.points[blocks.starts[b]:blocks.starts[b + 1]]

@@ -220,33 +220,36 @@ class PointBlocks:
         return PointBlocks(sorted_pts, starts, np.ascontiguousarray(centres), radius)
 
     @staticmethod
+    def from_voxel_indices(idx: np.ndarray, corner_m: np.ndarray, resolution_m: float, block_voxels: int = 2
+                           ) -> 'PointBlocks':
+        """``from_voxels`` of the grid whose True voxels are the (N, 3) non-negative integer indices ``idx`` (any
+        order, no repeats), from a sort of the N indices: the map's occupied and unknown voxels near a grasp are a
+        few thousand of a million, so a pass over the grid per obstacle set cost more than the sort."""
+        b = int(block_voxels)
+        idx = np.asarray(idx, dtype=np.int64).reshape(-1, 3)
+        if len(idx) == 0:
+            return PointBlocks(np.zeros((0, 3)), np.zeros(1, np.int64), np.zeros((0, 3)), 0.0)
+        blk, sub = idx // b, idx % b
+        nb = blk.max(axis=0) + 1
+        block_key = (blk[:, 0] * nb[1] + blk[:, 1]) * nb[2] + blk[:, 2]
+        order = np.argsort(block_key * b ** 3 + (sub[:, 0] * b + sub[:, 1]) * b + sub[:, 2], kind='stable')
+        sorted_block = block_key[order]
+        first = np.flatnonzero(np.r_[True, sorted_block[1:] != sorted_block[:-1]])
+        corner = np.asarray(corner_m, dtype=np.float64).reshape(3)
+        points = np.ascontiguousarray(corner + (idx[order] + 0.5) * resolution_m)
+        centres = np.ascontiguousarray(corner + (blk[order[first]] + 0.5) * (b * resolution_m))
+        starts = np.concatenate([first, [len(idx)]]).astype(np.int64)
+        radius = float(np.sqrt(3.0) * 0.5 * (b - 1) * resolution_m)  # voxel centres are a voxel in from the block
+        return PointBlocks(points, starts, centres, radius)
+
+    @staticmethod
     def from_voxels(mask: np.ndarray, corner_m: np.ndarray, resolution_m: float, block_voxels: int = 2
                     ) -> 'PointBlocks':
         """The centres of the True voxels of a boolean [ix, iy, iz] grid whose voxel (0, 0, 0) has its outer
-        corner at ``corner_m``, blocked by ``block_voxels``^3 voxel cells (no sort: the grid is reshaped into
-        blocks)."""
-        b = int(block_voxels)
-        m = np.asarray(mask, dtype=bool)
-        pad = [(0, (-n) % b) for n in m.shape]
-        if any(hi for _, hi in pad):
-            m = np.pad(m, pad)
-        nb = [n // b for n in m.shape]
-        cells = m.reshape(nb[0], b, nb[1], b, nb[2], b).transpose(0, 2, 4, 1, 3, 5).reshape(-1, b ** 3)
-        counts = cells.sum(axis=1)
-        full = np.flatnonzero(counts)
-        if full.size == 0:
-            return PointBlocks(np.zeros((0, 3)), np.zeros(1, np.int64), np.zeros((0, 3)), 0.0)
-        blk, sub = np.nonzero(cells[full])  # row-major: points come out grouped by block
-        bi, bj, bk = np.unravel_index(full[blk], nb)
-        si, sj, sk = np.unravel_index(sub, (b, b, b))
-        idx = np.column_stack([bi * b + si, bj * b + sj, bk * b + sk])
-        corner = np.asarray(corner_m, dtype=np.float64).reshape(3)
-        points = np.ascontiguousarray(corner + (idx + 0.5) * resolution_m)
-        bidx = np.column_stack(np.unravel_index(full, nb))
-        centres = np.ascontiguousarray(corner + (bidx + 0.5) * (b * resolution_m))
-        starts = np.concatenate([[0], np.cumsum(counts[full])]).astype(np.int64)
-        radius = float(np.sqrt(3.0) * 0.5 * (b - 1) * resolution_m)  # voxel centres are a voxel in from the block
-        return PointBlocks(points, starts, centres, radius)
+        corner at ``corner_m``, blocked by ``block_voxels``^3 voxel cells: blocks in the row-major order of their
+        block index, voxels within a block row-major too."""
+        return PointBlocks.from_voxel_indices(np.argwhere(np.asarray(mask, dtype=bool)), corner_m, resolution_m,
+                                              block_voxels)
 
     def transformed(self, T: np.ndarray) -> 'PointBlocks':
         """The same blocks moved by the rigid 4x4 ``T`` (radii unchanged)."""
@@ -973,11 +976,18 @@ def _map_obstacle_blocks(occupancy, gripper: GripperModel, contacts_world: np.nd
         unknown = sub == UNKNOWN
     else:
         unknown = (sub == UNKNOWN) & _dilate(occupied, k)
-    return (PointBlocks.from_voxels(occupied & ~blind & ~split, sub_corner, res),
-            PointBlocks.from_voxels(occupied_lift & ~blind & ~split, sub_corner, res),
-            PointBlocks.from_voxels(unknown, sub_corner, res), res,
-            PointBlocks.from_voxels(occupied & blind, sub_corner, res),
-            PointBlocks.from_voxels(occupied_lift & blind, sub_corner, res),
+    # the sets from the sparse voxel indices: one pass over the grid per state, not one per set
+    occ_idx = np.argwhere(occupied)
+    at = (occ_idx[:, 0], occ_idx[:, 1], occ_idx[:, 2])
+    is_blind, is_split, is_lift = blind[at], split[at], occupied_lift[at]
+    is_checked = ~is_blind & ~is_split
+
+    def blocks(keep: np.ndarray) -> PointBlocks:
+        return PointBlocks.from_voxel_indices(occ_idx[keep], sub_corner, res)
+
+    return (blocks(is_checked), blocks(is_checked & is_lift),
+            PointBlocks.from_voxel_indices(np.argwhere(unknown), sub_corner, res), res,
+            blocks(is_blind), blocks(is_blind & is_lift),
             PointBlocks.build(cells), PointBlocks.build(cells_lift))
 
 

@@ -139,14 +139,17 @@ def tabletop_scene() -> SyntheticScene:
 
 VIEWS_TRIED = 64  # seeded camera positions on V tried for the SimWorld frame
 MIN_TARGET_PX = 1500  # a frame "shows the target well" from this many target pixels
+EARLIER_VIEWS = 3  # views before the timed one whose frames go into the multi-view map (an episode's map)
 
 
-def _frame(args, finds_grasp=None) -> tuple[RGBDFrame, str]:
-    """The timed frame: from SimWorld (tabletop, ``--tier``, ``--seed``), the first of ``VIEWS_TRIED`` seeded views
-    of V that look at the target's centre, show at least ``MIN_TARGET_PX`` target pixels and from which
-    ``finds_grasp(frame)`` holds (the cloud planner finds a grasp: then candidates pass the normal-angle test and
-    reach the sweep and lift checks, the work the timing is about; a frame where nearly every candidate fails at the
-    angle test times only that); else the view showing the most target; else the synthetic open3d frame."""
+def _frame(args, finds_grasp=None) -> tuple[RGBDFrame, str, list[RGBDFrame]]:
+    """(the timed frame, its source, up to ``EARLIER_VIEWS`` frames rendered before it): from SimWorld (tabletop,
+    ``--tier``, ``--seed``), the first of ``VIEWS_TRIED`` seeded views of V that look at the target's centre, show
+    at least ``MIN_TARGET_PX`` target pixels and from which ``finds_grasp(frame)`` holds (the cloud planner finds a
+    grasp: then candidates pass the normal-angle test and reach the sweep and lift checks, the work the timing is
+    about; a frame where nearly every candidate fails at the angle test times only that); else the view showing
+    the most target; else the synthetic open3d frame. The earlier frames are the views tried just before it (the
+    synthetic frame: two other views of its scene)."""
     try:
         from sim_bridge.world import SceneConfig, SimWorld  # noqa: WPS433 (optional: written in parallel)
     except ImportError:
@@ -159,8 +162,10 @@ def _frame(args, finds_grasp=None) -> tuple[RGBDFrame, str]:
             centre_m = world.target_centre_m()
             rng = np.random.default_rng(args.seed)
             best, chosen = None, None
+            rendered: list[RGBDFrame] = []
             for p in world.sphere.sample_positions(rng, VIEWS_TRIED):
                 frame = world.render(View.from_arrays(p, centre_m))
+                rendered.append(frame)
                 visible = int(frame.target_mask_gt.sum())
                 if best is None or visible > int(best.target_mask_gt.sum()):
                     best = frame
@@ -171,14 +176,18 @@ def _frame(args, finds_grasp=None) -> tuple[RGBDFrame, str]:
             world.close()
         source = f'SimWorld tabletop tier {args.tier} seed {args.seed}'
         if chosen is not None:
-            return chosen, source
+            return chosen, source, rendered[:-1][-EARLIER_VIEWS:]
         if best is not None and best.target_mask_gt.any():
             print(f'no view of {VIEWS_TRIED} offers a grasp; timing the one that shows the most target',
                   file=sys.stderr)
-            return best, source + ' (no grasp from any view tried)'
+            return best, source + ' (no grasp from any view tried)', [f for f in rendered if f is not best][
+                -EARLIER_VIEWS:]
         print('no SimWorld view shows the target; falling back to the synthetic frame', file=sys.stderr)
+    scene = tabletop_scene()
     T = look_at_pose(np.array([0.12, -0.05, 0.45]), np.array([0.0, 0.0, 0.03]))
-    return tabletop_scene().render(T), 'synthetic open3d tabletop'
+    earlier = [scene.render(look_at_pose(np.array(p), np.array([0.0, 0.0, 0.03])))
+               for p in ((-0.3, 0.1, 0.4), (0.1, 0.35, 0.35))]
+    return scene.render(T), 'synthetic open3d tabletop', earlier
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -220,7 +229,7 @@ def main(args) -> int:
         return probe.plan(frame.depth_m, frame.target_mask_gt, frame.intrinsics, frame.T_world_camera,
                           np.random.default_rng(args.seed)).status == 'ok'
 
-    frame, source = _frame(args, finds_grasp)
+    frame, source, earlier = _frame(args, finds_grasp)
     mask = frame.target_mask_gt
     h, w = frame.depth_m.shape
     print(f'frame: {source}, {w}x{h}, target pixels {int(mask.sum())}')
@@ -231,20 +240,28 @@ def main(args) -> int:
                     frame.T_world_camera[:3, 3])
     # and the map check with the half-voxel allowance for every voxel (map_exact_where_unseen off: what the
     # current cloud's voxel test costs, on a map of this frame alone)
-    cases = (('cloud', SuctionGraspParams(num_candidates=args.candidates), None),
-             ('cloud+map+workcell', SuctionGraspParams(num_candidates=args.candidates, workcell='tabletop'), occ),
+    # then an episode's map: this frame and the views before it, where voxels this frame does not hold exist, with
+    # and without the test of whether this frame sees through them (map_see_through)
+    views = make_map(dataclasses.replace(MapParams(), resolution_m=0.01))
+    for f in [*earlier, frame]:
+        views.insert_scan(depth_to_world_points(f.depth_m, f.intrinsics, f.T_world_camera), f.T_world_camera[:3, 3])
+    grasp = dict(num_candidates=args.candidates, workcell='tabletop')
+    cases = (('cloud', SuctionGraspParams(num_candidates=args.candidates), None, ''),
+             ('cloud+map+workcell', SuctionGraspParams(**grasp), occ, '_map'),
              ('cloud+map+workcell, map_exact_where_unseen off',
-              SuctionGraspParams(num_candidates=args.candidates, workcell='tabletop', map_exact_where_unseen=False),
-              occ))
-    out = {'candidates': args.candidates, 'frame': source, 'width': w, 'height': h, 'repeats': args.repeats}
-    for name, params, occupancy in cases:
+              SuctionGraspParams(**grasp, map_exact_where_unseen=False), occ, '_map_unseen_off'),
+             (f'cloud+map of {len(earlier) + 1} views+workcell', SuctionGraspParams(**grasp), views, '_map_views'),
+             (f'cloud+map of {len(earlier) + 1} views+workcell, map_see_through off',
+              SuctionGraspParams(**grasp, map_see_through=False), views, '_map_views_see_through_off'))
+    out = {'candidates': args.candidates, 'frame': source, 'width': w, 'height': h, 'repeats': args.repeats,
+           'map_views': len(earlier) + 1}
+    for name, params, occupancy, key in cases:
         result, times_ms = _timed_plans(SuctionGraspPlanner(params), frame, mask, args.seed, args.repeats, occupancy)
         med = float(np.median(times_ms))
         print(f'{name}: status {result.status}, candidates {result.num_candidates}, '
               f'quality {result.best.quality if result.best else float("nan"):.3f}, rejections {result.rejections}')
         print(f'{name}: plan time over {args.repeats} runs: median {med:.2f} ms, min {min(times_ms):.2f}, '
               f'max {max(times_ms):.2f}')
-        key = {'cloud': '', 'cloud+map+workcell': '_map'}.get(name, '_map_unseen_off')
         out.update({f'plan_ms_median{key}': round(med, 3), f'plan_ms_min{key}': round(min(times_ms), 3),
                     f'status{key}': result.status})
     print(json.dumps(out))
