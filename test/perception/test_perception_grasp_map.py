@@ -475,7 +475,7 @@ def test_grasp_a_voxel_the_frame_sees_through_in_part_keeps_only_its_hidden_cell
 
     def classify(**params):
         return _map_obstacle_blocks(slab, GripperModel(), contact, camera, SuctionGraspParams(**params),
-                                    np.zeros((0, 3)), None, cloud, lambda lo, edge: see(lo, edge))
+                                    np.zeros((0, 3)), None, cloud, see)
 
     checked, _, _, _, blind, _, cells, _ = classify()
     in_voxel = np.all((cells.points >= voxel_lo) & (cells.points <= voxel_lo + res), axis=1)
@@ -486,3 +486,43 @@ def test_grasp_a_voxel_the_frame_sees_through_in_part_keeps_only_its_hidden_cell
     _, _, _, _, blind_whole, _, cells_whole, _ = classify(map_see_through_cell_m=0.0)
     assert len(cells_whole.points) == 0
     assert np.any(np.all(np.isclose(blind_whole.points, voxel_centre), axis=1))
+
+
+def test_grasp_a_voxel_holding_points_but_reaching_out_of_the_image_is_not_trusted_in_the_approach(frame):
+    """``map_checked_in_view`` (an option, off by default): the map of the frame itself at 3 cm has table voxels that hold points of
+    the frame but reach past the image's edge (the table's rim lies just outside it); the cloud checks only their
+    part in view, so the approach no longer trusts them with the half-voxel shrink (they are split into cells, the
+    cells in view that hold points checked), while the lift, which rises mostly out of view, still does. Off: both
+    trust them."""
+    from functools import partial
+
+    from avplug_nodes.core.suction_grasp import _map_obstacle_blocks, cubes_seen_through
+
+    occ = _frame_map(frame, 0.03)
+    cloud = depth_to_world_points(frame.depth_m, frame.intrinsics, frame.T_world_camera)
+    see = partial(cubes_seen_through, depth_m=frame.depth_m, intrinsics=frame.intrinsics,
+                  T_world_camera=frame.T_world_camera)
+    res = occ.resolution_m
+    occupied = np.argwhere(occ.to_states() == OCCUPIED)
+    held = np.isin(np.ravel_multi_index(occupied.T, occ.shape),
+                   np.ravel_multi_index(np.floor((cloud - occ.origin_m) / res).astype(int).T, occ.shape))
+    in_view = see(occ.origin_m + occupied * res, res, with_in_view=True)[1]
+    straddling = occ.origin_m + (occupied[held & ~in_view] + 0.5) * res
+    assert len(straddling) > 0
+    contact, camera = np.array([[0.0, 0.0, 0.05]]), frame.T_world_camera[:3, 3]
+
+    def classify(**params):
+        return _map_obstacle_blocks(occ, GripperModel(), contact, camera, SuctionGraspParams(**params),
+                                    np.zeros((0, 3)), None, cloud, see)
+
+    def holds(blocks, points):
+        return np.array([np.any(np.all(np.isclose(blocks.points, q), axis=1)) for q in points])
+
+    checked, checked_lift = classify(map_checked_in_view=True)[:2]
+    assert not holds(checked, straddling).any() and holds(checked_lift, straddling).all()
+    off, off_lift = classify()[:2]
+    assert holds(off, straddling).all() and holds(off_lift, straddling).all()
+    # the plan on the map of its own frame still finds the same grasp
+    a, _ = _plan(frame, occ, map_checked_in_view=True)
+    b, _ = _plan(frame, occ)
+    assert a.status == b.status == 'ok' and np.allclose(a.best.contact_world, b.best.contact_world)

@@ -331,6 +331,14 @@ class SuctionGraspParams:
                                                  "split into cells of at most this edge; the cells it sees through "
                                                  "count as checked, the others block as unseen cubes of their own "
                                                  "edge (m); 0 = whole voxels only", low=0.0)
+    map_checked_in_view: bool = param(False, "map_see_through, in the approach: an occupied voxel that holds "
+                                             "points of the current cloud counts as checked by it only when it "
+                                             "lies wholly in the image; one that reaches out of it is split into "
+                                             "its cells as a voxel seen through in part is, a cell in view that "
+                                             "holds a point counting as checked (the camera body's corners met "
+                                             "surfaces outside the image in voxels this frame's points made "
+                                             "trusted). Off by default: measured, it saved one ideal-mode "
+                                             "collision and lost one realistic extraction (README)")
     map_see_through_tol_m: float = param(0.002, "map_see_through: a ray passes a voxel when its return lies this "
                                                 "much plus 3 sigma of the axial noise (depth_noise_base_m, ...) "
                                                 "beyond the voxel's far side along it (m)", low=0.0)
@@ -806,14 +814,17 @@ def no_return_points(depth_m: np.ndarray, intrinsics: CameraIntrinsics, near_m: 
 
 @numba.njit(cache=True)
 def _cubes_seen_through(lo_world, edge_m, depth, fx, fy, cx, cy, R_wc, t_wc, stride, tol_m, noise_base_m,
-                        noise_quad_m_per_m2, noise_z0_m, out):
+                        noise_quad_m_per_m2, noise_z0_m, out, in_view, test_rays):
     """``out[i]``: every ``stride``-th pixel ray that meets the axis-aligned cube of edge ``edge_m`` at
     ``lo_world[i]`` (its low corner, world, metres) returns beyond the cube's far side by ``tol_m`` + 3 sigma(z),
     at least one ray meets it, and the cube projects wholly into the image, in front of the camera
-    (``cubes_seen_through``). Slab test per ray; the ray's parameter is the camera's z (its direction has z = 1)."""
+    (``cubes_seen_through``); ``in_view[i]``: the cube projects wholly into the image, in front of the camera
+    (``test_rays`` False: only that). Slab test per ray; the ray's parameter is the camera's z (its direction has
+    z = 1)."""
     h, w = depth.shape
     for i in range(lo_world.shape[0]):
         out[i] = False
+        in_view[i] = False
         umin, umax, vmin, vmax = np.inf, -np.inf, np.inf, -np.inf
         behind = False
         for c in range(8):
@@ -831,6 +842,9 @@ def _cubes_seen_through(lo_world, edge_m, depth, fx, fy, cx, cy, R_wc, t_wc, str
             vmin, vmax = min(vmin, v), max(vmax, v)
         if behind or umin < 0.0 or vmin < 0.0 or umax > w - 1 or vmax > h - 1:
             continue  # part of the cube lies outside what this frame can see
+        in_view[i] = True
+        if not test_rays:
+            continue
         u0, v0 = int(np.ceil(umin / stride)) * stride, int(np.ceil(vmin / stride)) * stride
         hits = 0
         passed = True
@@ -865,22 +879,25 @@ def _cubes_seen_through(lo_world, edge_m, depth, fx, fy, cx, cy, R_wc, t_wc, str
 def cubes_seen_through(lo_corners_world: np.ndarray, edge_m: float, depth_m: np.ndarray,
                        intrinsics: CameraIntrinsics, T_world_camera: np.ndarray, stride_px: int = 2,
                        tol_m: float = 0.002, noise_base_m: float = 0.0, noise_quad_m_per_m2: float = 0.0,
-                       noise_z0_m: float = 0.4) -> np.ndarray:
+                       noise_z0_m: float = 0.4, with_in_view: bool = False, rays: bool = True):
     """(N,) bool: which axis-aligned cubes (low corners ``lo_corners_world``, world frame, edge ``edge_m``, metres)
     this depth frame sees through: every ``stride_px``-th pixel ray that meets a cube returns farther than the
     cube's far side along it by ``tol_m`` plus three sigma of the axial noise sigma(z) = base + quad (z - z0)^2
     (z: the ray's camera depth where it leaves the cube), and the cube projects wholly into the image. No return
     (0, NaN, inf) along a ray through the cube fails it: a dropout, a shadow or a surface nearer than the sensor's
-    near limit says nothing about the space."""
+    near limit says nothing about the space. ``with_in_view``: also return which cubes project wholly into the
+    image, in front of the camera (a pair of (N,) bool arrays; ``rays`` False: that only, the first all False)."""
     lo = np.ascontiguousarray(np.asarray(lo_corners_world, dtype=np.float64).reshape(-1, 3))
     out = np.zeros(len(lo), dtype=np.bool_)
+    in_view = np.zeros(len(lo), dtype=np.bool_)
     if len(lo):
         T = np.asarray(T_world_camera, dtype=np.float64)
         _cubes_seen_through(lo, float(edge_m), np.require(depth_m, np.float32, ('C',)), float(intrinsics.fx),
                             float(intrinsics.fy), float(intrinsics.cx), float(intrinsics.cy),
                             np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]), int(stride_px),
-                            float(tol_m), float(noise_base_m), float(noise_quad_m_per_m2), float(noise_z0_m), out)
-    return out
+                            float(tol_m), float(noise_base_m), float(noise_quad_m_per_m2), float(noise_z0_m), out,
+                            in_view, bool(rays))
+    return (out, in_view) if with_in_view else out
 
 
 def _in_blind_zone(blind_zone: Optional[tuple], points_world: np.ndarray) -> np.ndarray:
@@ -891,6 +908,24 @@ def _in_blind_zone(blind_zone: Optional[tuple], points_world: np.ndarray) -> np.
         return np.zeros(len(pts), dtype=bool)
     n_cam, n_dot_cam, depth_limit_m = blind_zone
     return pts @ n_cam - n_dot_cam < depth_limit_m
+
+
+def _cells_hold_points(lo_cells_m: np.ndarray, edge_m: float, points_m: np.ndarray) -> np.ndarray:
+    """(N,) bool: which axis-aligned cells of edge ``edge_m`` (low corners ``lo_cells_m``, on one grid of that edge;
+    metres) hold at least one of ``points_m`` (metres, the same frame)."""
+    lo = np.asarray(lo_cells_m, dtype=np.float64).reshape(-1, 3)
+    if len(lo) == 0:
+        return np.zeros(0, dtype=bool)
+    base = lo.min(axis=0)
+    cell = np.round((lo - base) / edge_m).astype(np.int64)
+    dims = cell.max(axis=0) + 1
+    pts = np.floor((np.asarray(points_m, dtype=np.float64).reshape(-1, 3) - base) / edge_m).astype(np.int64)
+    pts = pts[np.all((pts >= 0) & (pts < dims), axis=1)]
+
+    def key(k: np.ndarray) -> np.ndarray:
+        return (k[:, 0] * dims[1] + k[:, 1]) * dims[2] + k[:, 2]
+
+    return np.isin(key(cell), key(pts))
 
 
 def _see_through_cell_edge_m(res_m: float, p: 'SuctionGraspParams') -> float:
@@ -936,6 +971,7 @@ def _map_obstacle_blocks(occupancy, gripper: GripperModel, contacts_world: np.nd
         ti = ti[np.all((ti >= 0) & (ti < np.array(sub.shape)), axis=1)]
         occupied_lift[ti[:, 0], ti[:, 1], ti[:, 2]] = False
     blind = np.zeros_like(occupied)
+    lift_trusted = np.zeros_like(occupied)  # blind in the approach only (map_checked_in_view)
     if blind_zone is not None:  # only the occupied voxels are split: their centres, as PointBlocks has them
         occ_idx = np.argwhere(occupied)
         near = occ_idx[_in_blind_zone(blind_zone, sub_corner + (occ_idx + 0.5) * res)]
@@ -945,6 +981,13 @@ def _map_obstacle_blocks(occupancy, gripper: GripperModel, contacts_world: np.nd
         fi = np.floor((cloud_world - corner) / res).astype(np.int64) - i0
         fi = fi[np.all((fi >= 0) & (fi < np.array(sub.shape)), axis=1)]
         seen[fi[:, 0], fi[:, 1], fi[:, 2]] = True
+        if seen_through is not None and p.map_checked_in_view:  # the cloud checks only the part of a cube in view
+            si = np.argwhere(occupied & seen)
+            out_of_view = si[~seen_through(sub_corner + si * res, res, with_in_view=True, rays=False)[1]]
+            seen[out_of_view[:, 0], out_of_view[:, 1], out_of_view[:, 2]] = False
+            # the approach only: the lift rises mostly out of view and keeps the half-voxel trust (MapSweeps)
+            oi = (out_of_view[:, 0], out_of_view[:, 1], out_of_view[:, 2])
+            lift_trusted[oi] = ~blind[oi]  # (so far ``blind`` holds the blind zone's voxels, blind in both phases)
         blind |= occupied & ~seen
     split = np.zeros_like(occupied)
     cells, cells_lift = np.zeros((0, 3)), np.zeros((0, 3))
@@ -958,14 +1001,18 @@ def _map_obstacle_blocks(occupancy, gripper: GripperModel, contacts_world: np.nd
             rest = np.flatnonzero(~clear)
             offsets = np.stack(np.meshgrid(*[np.arange(n_cell)] * 3, indexing='ij'), axis=-1).reshape(-1, 3) * edge
             lo_c = lo_v[rest][:, None, :] + offsets[None]
-            clear_c = seen_through(lo_c.reshape(-1, 3), edge).reshape(len(rest), -1)
+            clear_c, in_view_c = seen_through(lo_c.reshape(-1, 3), edge, with_in_view=True)
+            if cloud_world is not None and p.map_checked_in_view:  # a cell in view that holds a point: checked
+                clear_c |= in_view_c & _cells_hold_points(lo_c.reshape(-1, 3), edge, cloud_world)
+            clear_c = clear_c.reshape(len(rest), -1)
             part = clear_c.any(axis=1) & ~clear_c.all(axis=1)  # seen through in part: its hidden cells stay
             clear[rest[clear_c.all(axis=1)]] = True
             pv = bi[rest[part]]
             split[pv[:, 0], pv[:, 1], pv[:, 2]] = True
             hidden = ~clear_c[part]
             cells = lo_c[part][hidden] + 0.5 * edge
-            lift_parent = np.repeat(occupied_lift[pv[:, 0], pv[:, 1], pv[:, 2]], hidden.sum(axis=1))
+            lift_parent = np.repeat(occupied_lift[pv[:, 0], pv[:, 1], pv[:, 2]]
+                                    & ~lift_trusted[pv[:, 0], pv[:, 1], pv[:, 2]], hidden.sum(axis=1))
             cells_lift = cells[lift_parent]
         cv = bi[clear]
         blind[cv[:, 0], cv[:, 1], cv[:, 2]] = False
@@ -979,15 +1026,16 @@ def _map_obstacle_blocks(occupancy, gripper: GripperModel, contacts_world: np.nd
     # the sets from the sparse voxel indices: one pass over the grid per state, not one per set
     occ_idx = np.argwhere(occupied)
     at = (occ_idx[:, 0], occ_idx[:, 1], occ_idx[:, 2])
-    is_blind, is_split, is_lift = blind[at], split[at], occupied_lift[at]
+    is_blind, is_split, is_lift, is_lift_trusted = blind[at], split[at], occupied_lift[at], lift_trusted[at]
     is_checked = ~is_blind & ~is_split
+    is_checked_lift = is_lift & (is_checked | is_lift_trusted)
 
     def blocks(keep: np.ndarray) -> PointBlocks:
         return PointBlocks.from_voxel_indices(occ_idx[keep], sub_corner, res)
 
-    return (blocks(is_checked), blocks(is_checked & is_lift),
+    return (blocks(is_checked), blocks(is_checked_lift),
             PointBlocks.from_voxel_indices(np.argwhere(unknown), sub_corner, res), res,
-            blocks(is_blind), blocks(is_blind & is_lift),
+            blocks(is_blind), blocks(is_blind & is_lift & ~is_lift_trusted),
             PointBlocks.build(cells), PointBlocks.build(cells_lift))
 
 
@@ -1022,7 +1070,11 @@ class MapSweeps:
       hidden cells (edge <= ``map_see_through_cell_m``), tested the same way at the cell's edge
       (``cell_shrink_m``; in the lift ``blind_lift_shrink_m``). Why: voxels an earlier view mapped from depth
       noise or a silhouette's flying pixels stopped grasps that come out (README, "Voxels the frame sees
-      through").
+      through"). With ``map_checked_in_view`` (off by default) a voxel that holds points of the current cloud
+      counts as checked in the approach only when it lies wholly in the image; one reaching out of it is split the
+      same way, a cell in view that holds a point counting as checked: the camera body's corners met surfaces
+      outside the image in such voxels. The lift keeps trusting them: it rises mostly out of view, beside what
+      the views mapped.
     * **Unknown** voxels (``map_unknown``: all of them, those within ``map_unknown_reach_m`` of an occupied voxel,
       i.e. the unseen side of what was seen, such as the back of an occluder, or none) block the same way. During
       the approach, unknown voxels behind the
@@ -1392,10 +1444,11 @@ class SuctionGraspPlanner:
                            if use_map and p.map_exact_where_unseen else None)
             seen_through = None
             if cloud_world is not None and p.map_see_through:
-                def seen_through(lo_corners: np.ndarray, edge_m: float) -> np.ndarray:
+                def seen_through(lo_corners: np.ndarray, edge_m: float, with_in_view: bool = False,
+                                 rays: bool = True):
                     return cubes_seen_through(lo_corners, edge_m, depth, intrinsics, T, int(p.collision_stride_px),
                                               p.map_see_through_tol_m, p.depth_noise_base_m,
-                                              p.depth_noise_quad_m_per_m2, p.depth_noise_z0_m)
+                                              p.depth_noise_quad_m_per_m2, p.depth_noise_z0_m, with_in_view, rays)
             sweeps = self._map_sweeps(occupancy if use_map else None, T, contact_cam[order], approach_cam[order],
                                       P[V].astype(np.float64) @ R_wc.T + t_wc, frames, no_return_world,
                                       cloud_world, seen_through)
