@@ -972,8 +972,9 @@ def _map_obstacle_blocks(occupancy, gripper: GripperModel, contacts_world: np.nd
         occupied_lift[ti[:, 0], ti[:, 1], ti[:, 2]] = False
     blind = np.zeros_like(occupied)
     lift_trusted = np.zeros_like(occupied)  # blind in the approach only (map_checked_in_view)
+    occ_idx = np.argwhere(occupied)  # the occupied voxels, once: every set below is a subset of them
+    at = (occ_idx[:, 0], occ_idx[:, 1], occ_idx[:, 2])
     if blind_zone is not None:  # only the occupied voxels are split: their centres, as PointBlocks has them
-        occ_idx = np.argwhere(occupied)
         near = occ_idx[_in_blind_zone(blind_zone, sub_corner + (occ_idx + 0.5) * res)]
         blind[near[:, 0], near[:, 1], near[:, 2]] = True
     if cloud_world is not None:  # the voxels of the current cloud, indexed as the map indexes them
@@ -982,7 +983,7 @@ def _map_obstacle_blocks(occupancy, gripper: GripperModel, contacts_world: np.nd
         fi = fi[np.all((fi >= 0) & (fi < np.array(sub.shape)), axis=1)]
         seen[fi[:, 0], fi[:, 1], fi[:, 2]] = True
         if seen_through is not None and p.map_checked_in_view:  # the cloud checks only the part of a cube in view
-            si = np.argwhere(occupied & seen)
+            si = occ_idx[seen[at]]
             out_of_view = si[~seen_through(sub_corner + si * res, res, with_in_view=True, rays=False)[1]]
             seen[out_of_view[:, 0], out_of_view[:, 1], out_of_view[:, 2]] = False
             # the approach only: the lift rises mostly out of view and keeps the half-voxel trust (MapSweeps)
@@ -1024,8 +1025,6 @@ def _map_obstacle_blocks(occupancy, gripper: GripperModel, contacts_world: np.nd
     else:
         unknown = (sub == UNKNOWN) & _dilate(occupied, k)
     # the sets from the sparse voxel indices: one pass over the grid per state, not one per set
-    occ_idx = np.argwhere(occupied)
-    at = (occ_idx[:, 0], occ_idx[:, 1], occ_idx[:, 2])
     is_blind, is_split, is_lift, is_lift_trusted = blind[at], split[at], occupied_lift[at], lift_trusted[at]
     is_checked = ~is_blind & ~is_split
     is_checked_lift = is_lift & (is_checked | is_lift_trusted)
