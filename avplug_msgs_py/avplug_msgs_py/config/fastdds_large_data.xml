@@ -27,6 +27,23 @@
         <transport_id>avplug_udp</transport_id>
       </userTransports>
       <useBuiltinTransports>false</useBuiltinTransports>
+      <!--
+        A participant's periodic announcement (Fast DDS default: every 3 s). A process that joins a running graph
+        found it at once only some of the time, otherwise at one of the graph's next announcements: with stock
+        settings 10 joins took a median of 1.59 s, at most 2.54 s; every 0.5 s, a median of 0.27 s, at most 0.53 s
+        (scripts/measure_discovery.py: 10 joins, profile project and stock; discovery range LOCALHOST). Each
+        node start of a graph, a respawn or a test waits for it. Four idle nodes used 1.54 CPU-s in 20 s with it, 1.67 s
+        without: no measurable cost. More initial announcements did not help (20 x 100 ms: 1.5-2.4 s). The lease
+        (default 20 s) is unchanged.
+      -->
+      <builtin>
+        <discovery_config>
+          <leaseAnnouncement>
+            <sec>0</sec>
+            <nanosec>500000000</nanosec>
+          </leaseAnnouncement>
+        </discovery_config>
+      </builtin>
     </rtps>
   </participant>
   <!--
