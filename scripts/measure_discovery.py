@@ -3,13 +3,14 @@
 
 A server process (a node with a ``std_srvs/Trigger`` service and a latched publisher, as a graph node has) runs; then
 ``--joins`` processes start one after another, each creating a node with a client of that service and counting
-publishers of that topic, and report the seconds from the node's creation until both are discovered. Server and
-joiners use the same settings: the project's profile (``avplug_msgs_py.FASTDDS_PROFILES_FILE``, as the launcher and
-the test suite run every node) or stock Fast DDS. Prints one JSON line: each join's seconds, the median and the
-maximum.
+publishers of that topic, and report the seconds from the node's creation until both are discovered. ``--profile``
+sets both sides: the project's profile (``avplug_msgs_py.FASTDDS_PROFILES_FILE``, as the launcher and the test suite
+run every node), stock Fast DDS, or ``mixed``: the server on the project's profile and the joiners stock, as a user's
+rviz2 or own node joins our graph. Prints one JSON line: each join's seconds, the median and the maximum.
 
     .venv/bin/python scripts/measure_discovery.py --joins 10
     .venv/bin/python scripts/measure_discovery.py --joins 10 --profile stock   # Fast DDS's default announcements
+    .venv/bin/python scripts/measure_discovery.py --joins 10 --profile mixed   # a stock process joins our graph
 
 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a free ROS_DOMAIN_ID (domain_coordinator) keep it isolated.
 """
@@ -73,8 +74,9 @@ def join(_args) -> int:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--joins', type=int, default=10)
-    ap.add_argument('--profile', choices=['project', 'stock'], default='project',
-                    help="every process's Fast DDS settings: the project's profile or stock")
+    ap.add_argument('--profile', choices=['project', 'stock', 'mixed'], default='project',
+                    help="Fast DDS settings: the project's profile everywhere, stock everywhere, or mixed "
+                         "(the server on the project's profile, the joiners stock)")
     ap.add_argument('--role', choices=['main', 'server', 'join'], default='main', help=argparse.SUPPRESS)
     ap.add_argument('--stop-file', default='', help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -95,12 +97,15 @@ def main() -> int:
                if k not in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_BUILTIN_TRANSPORTS')}
         env.update(ROS_DOMAIN_ID=str(dom), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
                    RMW_IMPLEMENTATION='rmw_fastrtps_cpp', PYTHONUNBUFFERED='1')
+        server_env, join_env = dict(env), dict(env)
+        if args.profile in ('project', 'mixed'):
+            server_env['FASTRTPS_DEFAULT_PROFILES_FILE'] = FASTDDS_PROFILES_FILE
         if args.profile == 'project':
-            env['FASTRTPS_DEFAULT_PROFILES_FILE'] = FASTDDS_PROFILES_FILE
+            join_env['FASTRTPS_DEFAULT_PROFILES_FILE'] = FASTDDS_PROFILES_FILE
         stop_file = Path(f'/tmp/discovery_probe_{os.getpid()}.stop')
         stop_file.unlink(missing_ok=True)
         common = [sys.executable, __file__, '--joins', str(args.joins), '--stop-file', str(stop_file)]
-        srv = subprocess.Popen([*common, '--role', 'server'], env=env, stdout=subprocess.PIPE, text=True)
+        srv = subprocess.Popen([*common, '--role', 'server'], env=server_env, stdout=subprocess.PIPE, text=True)
         joins: list[float | None] = []
         try:
             if srv.stdout.readline().strip() != 'ready':
@@ -108,7 +113,7 @@ def main() -> int:
                 return 1
             time.sleep(2.0)  # past the server's own initial announcements: a graph that is already running
             for _ in range(args.joins):
-                out = subprocess.run([*common, '--role', 'join'], env=env, capture_output=True, text=True,
+                out = subprocess.run([*common, '--role', 'join'], env=join_env, capture_output=True, text=True,
                                      timeout=JOIN_TIMEOUT_S + 30.0).stdout
                 joins.append(json.loads(out.strip().splitlines()[-1])['join_s'])
         finally:

@@ -26,12 +26,13 @@ def test_profile_announces_more_often_than_fast_dds_default_and_keeps_the_lease(
 
 
 @pytest.mark.integration
-def test_measure_discovery_reports_every_join():
-    proc = subprocess.run([sys.executable, str(SCRIPT), '--joins', '2'], capture_output=True, text=True,
-                          timeout=180)
+@pytest.mark.parametrize('profile', ['project', 'mixed'])  # mixed: a stock joiner (rviz2, a user's node)
+def test_measure_discovery_reports_every_join(profile):
+    proc = subprocess.run([sys.executable, str(SCRIPT), '--joins', '2', '--profile', profile], capture_output=True,
+                          text=True, timeout=180)
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert (result['profile'], result['joins'], result['not_found']) == ('project', 2, 0), result
+    assert (result['profile'], result['joins'], result['not_found']) == (profile, 2, 0), result
     assert len(result['join_s']) == 2 and all(0.0 < s < 30.0 for s in result['join_s']), result
     assert result['max_s'] == max(result['join_s']) and min(result['join_s']) <= result['median_s'] <= result['max_s']
 
