@@ -35,6 +35,7 @@ def server(args) -> int:
     from std_msgs.msg import String
     from std_srvs.srv import Trigger
 
+    from _dds_probe import spin_until_stopped
     from avplug_msgs_py.qos import LATCHED_QOS
 
     rclpy.init()
@@ -42,10 +43,7 @@ def server(args) -> int:
     node.create_service(Trigger, SERVICE, lambda _req, resp: resp)
     node.create_publisher(String, TOPIC, LATCHED_QOS).publish(String(data='up'))
     print('ready', flush=True)
-    stop_file = Path(args.stop_file)
-    deadline = time.monotonic() + args.joins * (JOIN_TIMEOUT_S + 10.0) + 30.0
-    while time.monotonic() < deadline and not stop_file.exists():
-        rclpy.spin_once(node, timeout_sec=0.1)
+    spin_until_stopped(node, Path(args.stop_file), timeout_s=args.joins * (JOIN_TIMEOUT_S + 10.0) + 30.0)
     node.destroy_node()
     rclpy.try_shutdown()
     return 0
@@ -88,20 +86,12 @@ def main() -> int:
     if args.role == 'join':
         return join(args)
 
+    from _dds_probe import dds_probe_env
     from domain_coordinator import domain_id
 
-    from avplug_msgs_py import FASTDDS_PROFILES_FILE
-
     with domain_id() as dom:
-        env = {k: v for k, v in os.environ.items()
-               if k not in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_BUILTIN_TRANSPORTS')}
-        env.update(ROS_DOMAIN_ID=str(dom), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-                   RMW_IMPLEMENTATION='rmw_fastrtps_cpp', PYTHONUNBUFFERED='1')
-        server_env, join_env = dict(env), dict(env)
-        if args.profile in ('project', 'mixed'):
-            server_env['FASTRTPS_DEFAULT_PROFILES_FILE'] = FASTDDS_PROFILES_FILE
-        if args.profile == 'project':
-            join_env['FASTRTPS_DEFAULT_PROFILES_FILE'] = FASTDDS_PROFILES_FILE
+        server_env = dds_probe_env(dom, project_profile=args.profile in ('project', 'mixed'))
+        join_env = dds_probe_env(dom, project_profile=args.profile == 'project')
         stop_file = Path(f'/tmp/discovery_probe_{os.getpid()}.stop')
         stop_file.unlink(missing_ok=True)
         common = [sys.executable, __file__, '--joins', str(args.joins), '--stop-file', str(stop_file)]

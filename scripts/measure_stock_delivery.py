@@ -88,6 +88,8 @@ def subscriber(args) -> int:
     from rclpy.qos import QoSProfile, qos_profile_sensor_data
     from sensor_msgs.msg import Image, PointCloud2
 
+    from _dds_probe import spin_until_stopped
+
     rclpy.init()
     node = rclpy.create_node('stock_delivery_listener')
     seen: dict[str, set] = {}
@@ -97,10 +99,7 @@ def subscriber(args) -> int:
             key = f'{topic} {label}'
             seen[key] = set()
             node.create_subscription(cls, topic, lambda m, k=key: seen[k].add(m.header.stamp.nanosec), qos)
-    deadline = time.monotonic() + args.duration_s + 90.0
-    stop_file = Path(args.stop_file)
-    while time.monotonic() < deadline and not stop_file.exists():
-        rclpy.spin_once(node, timeout_sec=0.1)
+    spin_until_stopped(node, Path(args.stop_file), timeout_s=args.duration_s + 90.0)
     print(json.dumps({k: len(v) for k, v in seen.items()}), flush=True)
     node.destroy_node()
     rclpy.try_shutdown()
@@ -126,18 +125,12 @@ def main() -> int:
     if args.role == 'subscriber':
         return subscriber(args)
 
+    from _dds_probe import dds_probe_env
     from domain_coordinator import domain_id
 
-    from avplug_msgs_py import FASTDDS_PROFILES_FILE
-
     with domain_id() as dom:
-        base = {k: v for k, v in os.environ.items()
-                if k not in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_BUILTIN_TRANSPORTS')}
-        base.update(ROS_DOMAIN_ID=str(dom), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-                    RMW_IMPLEMENTATION='rmw_fastrtps_cpp', PYTHONUNBUFFERED='1')
-        pub_env = dict(base)
-        if args.publisher_profile == 'project':
-            pub_env['FASTRTPS_DEFAULT_PROFILES_FILE'] = FASTDDS_PROFILES_FILE  # as run_graph.sh's sim_bridge
+        base = dds_probe_env(dom, project_profile=False)  # the subscriber: stock, as rviz2
+        pub_env = dds_probe_env(dom, project_profile=args.publisher_profile == 'project')  # as run_graph.sh's sim_bridge
         stop_file = Path(f'/tmp/stock_delivery_{os.getpid()}.stop')
         stop_file.unlink(missing_ok=True)
         common = [sys.executable, __file__, '--duration-s', str(args.duration_s), '--rate-hz', str(args.rate_hz),
