@@ -13,8 +13,9 @@ from pathlib import Path
 _FASTDDS_SETTINGS = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_BUILTIN_TRANSPORTS')
 
 
-def dds_probe_env(domain_id: int, project_profile: bool) -> dict[str, str]:
-    """This process's environment for one DDS participant of a measurement, isolated on ``domain_id`` and localhost.
+def dds_probe_env(domain_id: int, project_profile: bool, discovery_range: str = 'LOCALHOST') -> dict[str, str]:
+    """This process's environment for one DDS participant of a measurement, isolated on ``domain_id`` and, with the
+    default ``discovery_range``, on localhost (``SUBNET``: ROS 2's default range, as a real install has it).
 
     ``project_profile``: the project's Fast DDS profile (``avplug_msgs_py.FASTDDS_PROFILES_FILE``, as the launcher runs
     every node), else stock Fast DDS settings (as rviz2 or a user's node would have).
@@ -22,7 +23,7 @@ def dds_probe_env(domain_id: int, project_profile: bool) -> dict[str, str]:
     from avplug_msgs_py import FASTDDS_PROFILES_FILE
 
     env = {k: v for k, v in os.environ.items() if k not in _FASTDDS_SETTINGS}
-    env.update(ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+    env.update(ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE=discovery_range,
                RMW_IMPLEMENTATION='rmw_fastrtps_cpp', PYTHONUNBUFFERED='1')
     if project_profile:
         env['FASTRTPS_DEFAULT_PROFILES_FILE'] = FASTDDS_PROFILES_FILE

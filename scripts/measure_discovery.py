@@ -11,8 +11,10 @@ rviz2 or own node joins our graph. Prints one JSON line: each join's seconds, th
     .venv/bin/python scripts/measure_discovery.py --joins 10
     .venv/bin/python scripts/measure_discovery.py --joins 10 --profile stock   # Fast DDS's default announcements
     .venv/bin/python scripts/measure_discovery.py --joins 10 --profile mixed   # a stock process joins our graph
+    .venv/bin/python scripts/measure_discovery.py --joins 20 --range subnet    # ROS 2's default discovery range
 
-ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a free ROS_DOMAIN_ID (domain_coordinator) keep it isolated.
+A free ROS_DOMAIN_ID (domain_coordinator) and, by default, ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (as the launcher and
+the suite run) keep it isolated; ``--range subnet`` measures ROS 2's default range instead (same domain isolation).
 """
 from __future__ import annotations
 
@@ -75,6 +77,8 @@ def main() -> int:
     ap.add_argument('--profile', choices=['project', 'stock', 'mixed'], default='project',
                     help="Fast DDS settings: the project's profile everywhere, stock everywhere, or mixed "
                          "(the server on the project's profile, the joiners stock)")
+    ap.add_argument('--range', choices=['localhost', 'subnet'], default='localhost',
+                    help='ROS_AUTOMATIC_DISCOVERY_RANGE of every process (the launcher sets LOCALHOST)')
     ap.add_argument('--role', choices=['main', 'server', 'join'], default='main', help=argparse.SUPPRESS)
     ap.add_argument('--stop-file', default='', help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -90,8 +94,8 @@ def main() -> int:
     from domain_coordinator import domain_id
 
     with domain_id() as dom:
-        server_env = dds_probe_env(dom, project_profile=args.profile in ('project', 'mixed'))
-        join_env = dds_probe_env(dom, project_profile=args.profile == 'project')
+        server_env = dds_probe_env(dom, args.profile in ('project', 'mixed'), args.range.upper())
+        join_env = dds_probe_env(dom, args.profile == 'project', args.range.upper())
         stop_file = Path(f'/tmp/discovery_probe_{os.getpid()}.stop')
         stop_file.unlink(missing_ok=True)
         common = [sys.executable, __file__, '--joins', str(args.joins), '--stop-file', str(stop_file)]
@@ -114,7 +118,8 @@ def main() -> int:
                 srv.kill()
             stop_file.unlink(missing_ok=True)
     found = [s for s in joins if s is not None]
-    print(json.dumps({'profile': args.profile, 'joins': len(joins), 'not_found': len(joins) - len(found),
+    print(json.dumps({'profile': args.profile, 'range': args.range, 'joins': len(joins),
+                      'not_found': len(joins) - len(found),
                       'join_s': [None if s is None else round(s, 3) for s in joins],
                       'median_s': round(statistics.median(found), 3) if found else None,
                       'max_s': round(max(found), 3) if found else None}))
