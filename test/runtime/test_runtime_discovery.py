@@ -32,7 +32,8 @@ def test_measure_discovery_reports_every_join(profile):
                           text=True, timeout=180)
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert (result['profile'], result['range'], result['joins'], result['not_found']) == (profile, 'localhost', 2, 0), result
+    summary = (result['profile'], result['range'], result['joins'], result['not_found'])
+    assert summary == (profile, 'localhost', 2, 0), result
     assert len(result['join_s']) == 2 and all(0.0 < s < 30.0 for s in result['join_s']), result
     assert result['max_s'] == max(result['join_s']) and min(result['join_s']) <= result['median_s'] <= result['max_s']
 
