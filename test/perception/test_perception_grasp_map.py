@@ -489,11 +489,11 @@ def test_grasp_a_voxel_the_frame_sees_through_in_part_keeps_only_its_hidden_cell
 
 
 def test_grasp_a_voxel_holding_points_but_reaching_out_of_the_image_is_not_trusted_in_the_approach(frame):
-    """``map_checked_in_view`` (an option, off by default): the map of the frame itself at 3 cm has table voxels that hold points of
-    the frame but reach past the image's edge (the table's rim lies just outside it); the cloud checks only their
-    part in view, so the approach no longer trusts them with the half-voxel shrink (they are split into cells, the
-    cells in view that hold points checked), while the lift, which rises mostly out of view, still does. Off: both
-    trust them."""
+    """``map_checked_in_view`` (an option, off by default): the map of the frame itself at 3 cm has table voxels that
+    hold points of the frame but reach past the image's edge (the table's rim lies just outside it); the cloud checks
+    only their part in view, so the approach no longer trusts them with the half-voxel shrink (they are split into
+    cells, the cells in view that hold points checked), while the lift, which rises mostly out of view, still does.
+    Off: both trust them."""
     from functools import partial
 
     from avplug_nodes.core.suction_grasp import _map_obstacle_blocks, cubes_seen_through

@@ -64,6 +64,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from avplug_nodes.core.mesh_cache import BoundedCache, mesh_digest
+from avplug_nodes.core.occupancy_map import cell_keys
 from avplug_nodes.core.stable_poses import stable_poses
 from avplug_nodes.core.suction_grasp import SuctionGraspParams
 from avplug_nodes.core.target_registration import (RegistrationParams, TargetRegistrar, TargetRegistration,
@@ -231,12 +232,6 @@ def fibonacci_sphere(n: int) -> np.ndarray:
     r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
     az = np.pi * (3.0 - np.sqrt(5.0)) * i
     return np.stack([r * np.cos(az), r * np.sin(az), z], axis=1)
-
-
-def cell_keys(points: np.ndarray, spacing_m: float) -> np.ndarray:
-    """One int64 per ``spacing_m`` voxel of each point (cells within +-2^20 of the origin: +-3 km at 3 mm)."""
-    g = np.floor(np.asarray(points, dtype=np.float64) / spacing_m).astype(np.int64) + (1 << 20)
-    return (g[:, 0] << 42) | (g[:, 1] << 21) | g[:, 2]
 
 
 @dataclass(frozen=True)

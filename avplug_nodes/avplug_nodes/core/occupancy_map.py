@@ -176,6 +176,13 @@ PARALLEL_MIN_RAYS = 20_000
 _PARALLEL_LOCK = threading.Lock()
 
 
+def cell_keys(points: np.ndarray, spacing_m: float) -> np.ndarray:
+    """One int64 per ``spacing_m`` voxel of each point ((N, 3) metres; voxels of a grid anchored at 0, within
+    +-2^20 cells of the origin: +-3 km at 3 mm), for 1-D ``np.unique`` / ``np.isin`` over voxels."""
+    g = np.floor(np.asarray(points, dtype=np.float64) / spacing_m).astype(np.int64) + (1 << 20)
+    return (g[:, 0] << 42) | (g[:, 1] << 21) | g[:, 2]
+
+
 @numba.njit(cache=True)
 def _dedupe_endpoints(points, origin_g, inv_res, corner, pull_in_g, seen):
     """Discretize finite points to grid keys (relative to voxel (0,0,0)) and keep one per voxel.

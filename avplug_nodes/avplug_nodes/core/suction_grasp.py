@@ -913,19 +913,14 @@ def _in_blind_zone(blind_zone: Optional[tuple], points_world: np.ndarray) -> np.
 def _cells_hold_points(lo_cells_m: np.ndarray, edge_m: float, points_m: np.ndarray) -> np.ndarray:
     """(N,) bool: which axis-aligned cells of edge ``edge_m`` (low corners ``lo_cells_m``, on one grid of that edge;
     metres) hold at least one of ``points_m`` (metres, the same frame)."""
+    from avplug_nodes.core.occupancy_map import cell_keys
+
     lo = np.asarray(lo_cells_m, dtype=np.float64).reshape(-1, 3)
     if len(lo) == 0:
         return np.zeros(0, dtype=bool)
-    base = lo.min(axis=0)
-    cell = np.round((lo - base) / edge_m).astype(np.int64)
-    dims = cell.max(axis=0) + 1
-    pts = np.floor((np.asarray(points_m, dtype=np.float64).reshape(-1, 3) - base) / edge_m).astype(np.int64)
-    pts = pts[np.all((pts >= 0) & (pts < dims), axis=1)]
-
-    def key(k: np.ndarray) -> np.ndarray:
-        return (k[:, 0] * dims[1] + k[:, 1]) * dims[2] + k[:, 2]
-
-    return np.isin(key(cell), key(pts))
+    base = lo.min(axis=0)  # keys on the cells' own grid: its origin need not be a multiple of edge_m
+    pts = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
+    return np.isin(cell_keys(lo - base + 0.5 * edge_m, edge_m), cell_keys(pts - base, edge_m))
 
 
 def _see_through_cell_edge_m(res_m: float, p: 'SuctionGraspParams') -> float:

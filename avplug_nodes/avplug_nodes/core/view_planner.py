@@ -116,6 +116,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from avplug_nodes.core import graspability as grasp_gain
+from avplug_nodes.core.occupancy_map import cell_keys
 from avplug_nodes.core.params import check_fields, param
 from avplug_nodes.core.sphere import REFUSED_VIEW_ANGLE_DEG, View, ViewSphere, VisitedViews
 from avplug_nodes.core.suction_grasp import SuctionGraspParams
@@ -326,7 +327,7 @@ class AvplugPlanner:
         if len(pts):
             allp = np.concatenate([self._seen_target_points, pts])
             # one int64 per 1 cm voxel (a 1-D unique: the rows' unique on axis 0 sorts lexically, ~10x slower)
-            _, first = np.unique(grasp_gain.cell_keys(allp, 0.01), return_index=True)
+            _, first = np.unique(cell_keys(allp, 0.01), return_index=True)
             merged = allp[np.sort(first)]
             if len(merged) > p.max_target_points:
                 merged = merged[:: int(np.ceil(len(merged) / p.max_target_points))]
@@ -353,7 +354,7 @@ class AvplugPlanner:
                 self._fine_version += 1
             return pts
         pts = pts[:: int(np.ceil(len(pts) / grasp_gain.MAX_FINE_POINTS))]
-        keys, first = np.unique(grasp_gain.cell_keys(pts, grasp_gain.FINE_SPACING_M), return_index=True)
+        keys, first = np.unique(cell_keys(pts, grasp_gain.FINE_SPACING_M), return_index=True)
         cam = np.full(3, np.nan) if current_view is None else current_view.p
         if self.params.remember_target_points:
             new = ~np.isin(keys, self._fine_keys, assume_unique=True)
@@ -365,7 +366,7 @@ class AvplugPlanner:
             if len(self._fine_points) > grasp_gain.MAX_FINE_POINTS:
                 step = int(np.ceil(len(self._fine_points) / grasp_gain.MAX_FINE_POINTS))
                 self._fine_points, self._fine_cams = self._fine_points[::step], self._fine_cams[::step]
-            self._fine_keys = np.unique(grasp_gain.cell_keys(self._fine_points, grasp_gain.FINE_SPACING_M))
+            self._fine_keys = np.unique(cell_keys(self._fine_points, grasp_gain.FINE_SPACING_M))
             self._fine_version += 1
             return pts[sel]
         sel = np.sort(first)
