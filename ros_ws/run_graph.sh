@@ -41,14 +41,43 @@ on_signal() { INTERRUPTED="$1"; }
 trap 'on_signal INT' INT
 trap 'on_signal TERM' TERM
 
-ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+die() { echo "run_graph.sh: $*" >&2; exit 2; }
+
+# No command substitution, $(...), from here on: bash (5.2) loses a SIGINT that lands while it waits for one to
+# exit (its wait_for runs no trap for a child outside the jobs table), and the launcher then ran a whole episode
+# after Ctrl-C. A foreground command is safe: capture runs one and reads its first output line from a file.
+SCRATCH=''
+for ((i = 0; i < 100; i++)); do
+  SCRATCH="${TMPDIR:-/tmp}/run_graph.$$.$RANDOM"
+  mkdir -m 700 "$SCRATCH" 2>/dev/null && break  # fails on an existing name: no one else's folder is used
+  SCRATCH=''
+done
+[ -n "$SCRATCH" ] || die "cannot create a scratch folder under ${TMPDIR:-/tmp}"
+trap 'rm -rf "$SCRATCH"' EXIT
+
+capture() {  # capture VAR CMD [ARGS...]: VAR = the first line CMD prints; returns CMD's exit status
+  local __rc=0
+  "${@:2}" >"$SCRATCH/capture" || __rc=$?
+  IFS= read -r "$1" <"$SCRATCH/capture" || true  # no newline at the end, or no output: still assigned
+  return "$__rc"
+}
+
+abs_dir() {  # abs_dir VAR DIR: VAR = DIR as an absolute (logical) path, as `cd DIR && pwd` prints it
+  local __here="$PWD"
+  CDPATH='' cd -- "$2" 2>/dev/null || return 1
+  printf -v "$1" '%s' "$PWD"
+  cd -- "$__here" || die "cannot return to $__here"
+}
+
+SCRIPT_DIR="${BASH_SOURCE[0]%/*}"
+[ "$SCRIPT_DIR" != "${BASH_SOURCE[0]}" ] || SCRIPT_DIR=.
+abs_dir ROOT "${SCRIPT_DIR:-/}/.." || die "cannot find the repository above $SCRIPT_DIR"
 VENV_BIN="$ROOT/.venv/bin"
 
 SCENE=tabletop TIER=1 SEED=0 POLICY=avplug TARGET=a19_bulb OUT='' PARAMS='' MODE=auto SIM_TIME=false
 SENSING=ideal ARM=floating
 TIMEOUT_S=120 GRACE_S=5 BAG=1 REPORT=1 RESPAWN=0 LIVE=0 LIVE_PORT=8765
 
-die() { echo "run_graph.sh: $*" >&2; exit 2; }
 while [ $# -gt 0 ]; do
   case "$1" in
     --scene) SCENE="${2:-}"; shift 2 || die "--scene needs a value" ;;
@@ -98,8 +127,8 @@ fi
 if [ "$MODE" = ros2 ]; then
   command -v ros2 >/dev/null 2>&1 || die "--mode ros2: no ros2 on PATH (source /opt/ros/jazzy/setup.bash and ros_ws/install/setup.bash)"
   have_workspace || die "--mode ros2: ROS 2 is sourced but the avplug packages are not: source ros_ws/install/setup.bash (after colcon build)"
-  PY="$(command -v python3)" || die "--mode ros2: no python3 on PATH"
-  NODES_PREFIX="$(ros2 pkg prefix avplug_nodes)"
+  capture PY command -v python3 || die "--mode ros2: no python3 on PATH"
+  capture NODES_PREFIX ros2 pkg prefix avplug_nodes || die "--mode ros2: ros2 pkg prefix avplug_nodes failed"
   [ -n "$PARAMS" ] || PARAMS="$NODES_PREFIX/share/avplug_nodes/config/avplug.yaml"
   # what `ros2 run avplug_nodes avplug_live` would run (ros2run looks in <prefix>/lib/<package>)
   LIVE_EXE="$NODES_PREFIX/lib/avplug_nodes/avplug_live"
@@ -112,8 +141,8 @@ fi
 [ -f "$PARAMS" ] || die "params file not found: $PARAMS"
 SENSOR_GRASP_P=()  # the grasp planner's settings for the realistic sensor: one place, a module that imports nothing
 if [ "$SENSING" = realistic ]; then
-  SENSOR_GRASP_TEXT="$("$PY" -c 'from avplug_msgs_py.sensor_spec import NOISY_SENSOR_GRASP_PARAMS as p
-print(" ".join(f"-p {k}:={v}" for k, v in p.items()))')" ||
+  capture SENSOR_GRASP_TEXT "$PY" -c 'from avplug_msgs_py.sensor_spec import NOISY_SENSOR_GRASP_PARAMS as p
+print(" ".join(f"-p {k}:={v}" for k, v in p.items()))' ||
     die "--sensing realistic: avplug_msgs_py.sensor_spec is not importable with $PY"
   read -ra SENSOR_GRASP_P <<< "$SENSOR_GRASP_TEXT"
 fi
@@ -124,9 +153,10 @@ exe_argv() {  # exe_argv PKG EXE [ARGS...] -> ARGV (the executable of a package,
   if [ "$MODE" = ros2 ]; then ARGV=(ros2 run "$pkg" "$exe" "$@"); else ARGV=("$VENV_BIN/$exe" "$@"); fi
 }
 
-[ -n "$OUT" ] || OUT="$ROOT/demo_out/$(date +%Y%m%d-%H%M%S)-$SCENE-t$TIER-s$SEED-$POLICY"
+printf -v STAMP '%(%Y%m%d-%H%M%S)T' -1
+[ -n "$OUT" ] || OUT="$ROOT/demo_out/$STAMP-$SCENE-t$TIER-s$SEED-$POLICY"
 mkdir -p "$OUT/logs" || die "cannot create output folder $OUT"
-OUT="$(cd "$OUT" && pwd)"
+abs_dir OUT "$OUT" || die "cannot enter output folder $OUT"
 RESULT="$OUT/result.json"
 BAG_DIR="$OUT/bag"
 REPORT_PATH=''
@@ -137,9 +167,10 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 # camera-sized messages through a large shared-memory segment instead of lossy UDP fragments (see the file)
 if [ -z "${FASTRTPS_DEFAULT_PROFILES_FILE:-}" ]; then
   if [ "$MODE" = ros2 ]; then
-    PROFILE="$(ros2 pkg prefix avplug_msgs_py 2>/dev/null)/share/avplug_msgs_py/config/fastdds_large_data.xml"
+    capture MSGS_PREFIX ros2 pkg prefix avplug_msgs_py 2>/dev/null
+    PROFILE="$MSGS_PREFIX/share/avplug_msgs_py/config/fastdds_large_data.xml"
     # an install from before the profile was installed under share/: the copy inside the Python package
-    [ -f "$PROFILE" ] || PROFILE="$("$PY" -c 'from avplug_msgs_py import FASTDDS_PROFILES_FILE as f; print(f)' 2>/dev/null)"
+    [ -f "$PROFILE" ] || capture PROFILE "$PY" -c 'from avplug_msgs_py import FASTDDS_PROFILES_FILE as f; print(f)' 2>/dev/null
   else PROFILE="$ROOT/avplug_msgs_py/avplug_msgs_py/config/fastdds_large_data.xml"; fi
   if [ -n "$PROFILE" ] && [ -f "$PROFILE" ]; then export FASTRTPS_DEFAULT_PROFILES_FILE="$PROFILE"
   else echo "run_graph.sh: warning: Fast DDS profile fastdds_large_data.xml not found; camera messages go as UDP fragments" >&2; fi
@@ -171,10 +202,11 @@ with domain_id(Sel()) as d:
     signal.pause()
 ' "$DOMAIN_FILE" </dev/null >/dev/null 2>"$OUT/logs/domain_holder.log" &
   DOMAIN_HOLDER_PID=$!
-  for _ in $(seq 1 100); do [ -s "$DOMAIN_FILE" ] || [ -n "$INTERRUPTED" ] && break; sleep 0.05; done
+  for ((i = 0; i < 100; i++)); do [ -s "$DOMAIN_FILE" ] || [ -n "$INTERRUPTED" ] && break; sleep 0.05; done
   if [ -z "$INTERRUPTED" ]; then
     [ -s "$DOMAIN_FILE" ] || { kill "$DOMAIN_HOLDER_PID" 2>/dev/null; die "could not reserve a ROS domain id (see $OUT/logs/domain_holder.log)"; }
-    export ROS_DOMAIN_ID="$(cat "$DOMAIN_FILE")"
+    read -r ROS_DOMAIN_ID <"$DOMAIN_FILE"
+    export ROS_DOMAIN_ID
   fi
 fi
 
@@ -204,7 +236,7 @@ spawn() {  # spawn NAME: (re)start a child from its recorded argv, in its own pr
 start_child() {  # start_child NAME ARGV...
   local name="$1"; shift
   [ -z "$INTERRUPTED" ] || return 0
-  ARGVS[$name]="$(printf '%q ' "$@")"
+  printf -v "ARGVS[$name]" '%q ' "$@"
   RESPAWNS[$name]=0
   ORDER+=("$name")
   spawn "$name"
@@ -225,11 +257,15 @@ ARM_WAIT_S=20  # a node's start-up until shutdown.install: ~0.1-0.5 s; 40x for a
 group_armed() {  # group_armed PGID: a process of the child's group catches SIGTERM, i.e. avplug_nodes.shutdown.install
   # has run and a stop is handled (exit 0) from here on; before it a signal lands in the interpreter's own start-up
   # (site, .pth files), where it kills the process or raises KeyboardInterrupt: a recorder then leaves no bag
-  local pid cgt
-  for pid in $(pgrep -g "$1"); do
-    cgt="$(sed -n 's/^SigCgt:[[:space:]]*//p' "/proc/$pid/status" 2>/dev/null)"
-    [ -n "$cgt" ] && (( (16#$cgt >> 14) & 1 )) && return 0  # bit 14: signal 15, SIGTERM
-  done
+  local pid key cgt
+  pgrep -g "$1" >"$SCRATCH/group" 2>/dev/null
+  while read -r pid; do
+    while read -r key cgt; do
+      [ "$key" = SigCgt: ] || continue
+      (( (16#$cgt >> 14) & 1 )) && return 0  # bit 14: signal 15, SIGTERM
+      break
+    done 2>/dev/null <"/proc/$pid/status"  # a process that has just exited: no file, next one
+  done <"$SCRATCH/group"
   return 1
 }
 
@@ -336,8 +372,8 @@ if [ "$BAG" = 1 ] && [ -z "$INTERRUPTED" ]; then
   # the executive starts once the recorder hears the camera (avplug_msgs_py.names, CONTRACT.md): a slow recorder
   # (the machine loaded, sim_bridge the last to advertise) otherwise missed an episode's first frames on sim time
   RECORDER_WAIT_S=90
-  CAMERA_TOPICS="$("$PY" -c 'from avplug_msgs_py import names as n
-print(n.COLOR_IMAGE_TOPIC, n.DEPTH_IMAGE_TOPIC, n.DEPTH_CAMERA_INFO_TOPIC, n.CAMERA_POSE_TOPIC)' 2>/dev/null)" ||
+  capture CAMERA_TOPICS "$PY" -c 'from avplug_msgs_py import names as n
+print(n.COLOR_IMAGE_TOPIC, n.DEPTH_IMAGE_TOPIC, n.DEPTH_CAMERA_INFO_TOPIC, n.CAMERA_POSE_TOPIC)' 2>/dev/null ||
     echo "run_graph.sh: avplug_msgs_py.names not importable; not waiting for the recorder" >&2
   for ((i = 0; i < RECORDER_WAIT_S * 10; i++)); do
     [ -z "$INTERRUPTED" ] && [ -n "$CAMERA_TOPICS" ] && [ -n "${PIDS[bag_record]:-}" ] &&

@@ -194,7 +194,7 @@ def test_node_specific_parameters_match_run_graph():
     assert re.search(r'GRASP_P=\(-p "workcell:=\$SCENE"\)', text)
     assert re.search(r'GRASP_P\+=\("\$\{SENSOR_GRASP_P\[@\]\}"\)', text)
     assert 'from avplug_msgs_py.sensor_spec import NOISY_SENSOR_GRASP_PARAMS' in text
-    assert re.search(r'if \[ "\$SENSING" = realistic \]; then\n  SENSOR_GRASP_TEXT=', text)
+    assert re.search(r'if \[ "\$SENSING" = realistic \]; then\n  capture SENSOR_GRASP_TEXT ', text)
     assert re.search(r'node_argv avplug_nodes suction_grasp_planner "\$\{GRASP_P\[@\]\}"', text)
     assert set(extra('suction_grasp_planner')) == {'workcell', 'sensor_grasp'}
     assert _refers_to_config(extra('suction_grasp_planner')['workcell'], 'scene', names)
