@@ -86,7 +86,6 @@ def test_graph_counter_episode_succeeds_while_a_cpu_hog_keeps_both_cores_busy(tm
     out_path, err_path = tmp_path / 'launcher.out', tmp_path / 'launcher.err'
     executive_log = out / 'logs' / 'arm_executive.log'
     hog = 'import time\nwhile True:\n    time.perf_counter()\n'
-    hogs = []
     with open(out_path, 'w') as stdout, open(err_path, 'w') as stderr:
         proc = subprocess.Popen(launcher_argv(out, 'counter', 1, COUNTER_SEED, 'avplug', '--no-bag'), stdout=stdout,
                                 stderr=stderr, env=dict(os.environ))
@@ -96,13 +95,17 @@ def test_graph_counter_episode_succeeds_while_a_cpu_hog_keeps_both_cores_busy(tm
         assert graph_up and proc.poll() is None, 'the graph did not come up:\n' + err_path.read_text()[-4000:]
         hogs = [subprocess.Popen([sys.executable, '-c', hog], start_new_session=True)
                 for _ in range(os.cpu_count() or 2)]
-        assert '[done]' not in executive_log.read_text(errors='replace')  # the episode is still ahead of them
-        proc.wait(timeout=EPISODE_TIMEOUT_S + 60)
-        assert all(h.poll() is None for h in hogs)  # spinning to the end
+        try:
+            assert '[done]' not in executive_log.read_text(errors='replace')  # the episode is still ahead of them
+            wait_until(lambda: proc.poll() is not None or '[done]' in executive_log.read_text(errors='replace'),
+                       EPISODE_TIMEOUT_S + 60)
+            assert all(h.poll() is None for h in hogs)  # spinning to the episode's end
+        finally:
+            for h in hogs:  # not through the graph's stop: the suite's other worker needs the cores
+                h.kill()
+                h.wait(timeout=10)
+        proc.wait(timeout=60)
     finally:
-        for h in hogs:
-            h.kill()
-            h.wait(timeout=10)
         if proc.poll() is None:  # a failed test: the launcher stops its children (SIGINT), bounded
             proc.send_signal(signal.SIGINT)
             proc.wait(timeout=60)
