@@ -18,6 +18,7 @@ loaded machine (CI: two test workers, each starting graphs) makes likelier. Prin
 from __future__ import annotations
 
 import argparse
+import ctypes
 import json
 import os
 import random
@@ -101,10 +102,19 @@ def interrupt_once(script: Path, out_dir: Path, moment_s: float) -> dict:
             'ok': code == 0 and failure == 'interrupted by SIGINT', 'stderr_tail': err.decode(errors='replace')[-1500:]}
 
 
+def _die_with_parent() -> None:  # preexec_fn of a CPU hog: it must not outlive this script (prctl PR_SET_PDEATHSIG)
+    ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)
+
+
+def _stop_on_sigterm(*_) -> None:
+    raise KeyboardInterrupt
+
+
 def run(trials: int, parallel: int, latest_s: float, launcher: Path, seed: str, cpu_hogs: int = 0) -> dict:
     rng = random.Random(seed)
     moments = [rng.uniform(0.01, latest_s) for _ in range(trials)]
-    hogs = [subprocess.Popen([sys.executable, '-c', 'while True: pass']) for _ in range(cpu_hogs)]
+    hogs = [subprocess.Popen([sys.executable, '-c', 'while True: pass'], preexec_fn=_die_with_parent)
+            for _ in range(cpu_hogs)]
     try:
         with tempfile.TemporaryDirectory(prefix='avplug_launcher_stress_') as tmp:
             script = make_stand_in_checkout(Path(tmp) / 'checkout', launcher)
@@ -135,6 +145,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error('--trials and --parallel must be >= 1, --latest-s > 0.01 and --cpu-hogs >= 0')
     if not args.launcher.is_file():
         parser.error(f'--launcher {args.launcher}: no such file')
+    signal.signal(signal.SIGTERM, _stop_on_sigterm)  # as Ctrl-C: the hogs are stopped, exit 0
     try:
         report = run(args.trials, args.parallel, args.latest_s, args.launcher.resolve(), args.seed, args.cpu_hogs)
     except KeyboardInterrupt:
