@@ -12,8 +12,9 @@ start-up.
 from __future__ import annotations
 
 import re
-import sys
 from pathlib import Path
+
+from bench_scripts import load_script
 
 ROOT = Path(__file__).resolve().parents[2]
 LAUNCHER = ROOT / 'ros_ws' / 'run_graph.sh'
@@ -48,10 +49,6 @@ def test_launcher_runs_no_command_substitution_once_its_traps_are_set():
 
 
 def test_launcher_stops_when_interrupted_anywhere_in_its_start_up():
-    sys.path.insert(0, str(ROOT / 'scripts'))
-    try:
-        from stress_launcher_signals import run
-    finally:
-        sys.path.remove(str(ROOT / 'scripts'))
+    run = load_script('stress_launcher_signals').run
     report = run(trials=12, parallel=4, latest_s=0.5, launcher=LAUNCHER, seed='suite')
     assert report['missed'] == 0, report

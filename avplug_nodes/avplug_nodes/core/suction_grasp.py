@@ -60,6 +60,7 @@ import numpy as np
 
 from avplug_msgs_py.camera_model import CameraIntrinsics
 from avplug_msgs_py.sensor_spec import PRIMESENSE_BASELINE_M, PRIMESENSE_PROJECTOR_SIDE, axial_noise_sigma_m
+from avplug_nodes.core.occupancy_map import FREE, OCCUPIED, UNKNOWN, cell_keys
 from avplug_nodes.core.params import check_fields, param
 from avplug_nodes.core.types import GraspPlanResult, RGBDFrame, SuctionGrasp
 
@@ -913,8 +914,6 @@ def _in_blind_zone(blind_zone: Optional[tuple], points_world: np.ndarray) -> np.
 def _cells_hold_points(lo_cells_m: np.ndarray, edge_m: float, points_m: np.ndarray) -> np.ndarray:
     """(N,) bool: which axis-aligned cells of edge ``edge_m`` (low corners ``lo_cells_m``, on one grid of that edge;
     metres) hold at least one of ``points_m`` (metres, the same frame)."""
-    from avplug_nodes.core.occupancy_map import cell_keys
-
     lo = np.asarray(lo_cells_m, dtype=np.float64).reshape(-1, 3)
     if len(lo) == 0:
         return np.zeros(0, dtype=bool)
@@ -944,8 +943,6 @@ def _map_obstacle_blocks(occupancy, gripper: GripperModel, contacts_world: np.nd
     it. ``seen_through`` (None: off): a function of (low corners, edge) giving which cubes the current frame
     sees through (``cubes_seen_through``); such a voxel counts as checked (``map_see_through``), and one it sees
     through in part becomes the cells of edge <= ``map_see_through_cell_m`` it does not see through."""
-    from avplug_nodes.core.occupancy_map import OCCUPIED, UNKNOWN
-
     res = float(occupancy.resolution_m)
     corner = np.asarray(occupancy.origin_m, dtype=np.float64)
     states = occupancy.to_states()
@@ -1430,8 +1427,6 @@ class SuctionGraspPlanner:
                 grazing_deg=p.sensor_grazing_deg) @ R_wc.T + t_wc
             # space a ray (of this view or an earlier one) crossed is known free, where the map is fine enough to say
             if use_map and len(no_return_world) and occupancy.resolution_m <= p.no_return_map_clear_res_m + 1e-12:
-                from avplug_nodes.core.occupancy_map import FREE
-
                 no_return_world = no_return_world[occupancy.states(no_return_world) != FREE]
         if p.check_collisions and order.size and (use_map or p.workcell != 'none' or no_return_world is not None):
             cloud_world = (self._cloud_world(depth, intrinsics, T, int(p.collision_stride_px))

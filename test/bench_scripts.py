@@ -1,11 +1,11 @@
-"""Load one of the README's analysis scripts (`scripts/*.py`, not a package) as a module, for its tests."""
+"""Load one of the `scripts/*.py` (not a package: analysis and measurement scripts) as a module, for its tests."""
 from __future__ import annotations
 
 import importlib.util
 from pathlib import Path
 from types import ModuleType
 
-SCRIPTS = Path(__file__).resolve().parents[2] / 'scripts'
+SCRIPTS = Path(__file__).resolve().parents[1] / 'scripts'
 
 
 def load_script(name: str) -> ModuleType:
