@@ -14,7 +14,9 @@ error, since the table would count it twice.
 fewer), each baseline's median steps with its p-value against AVPLUG with the gain, extraction success and median
 travel with / without, and "travels more": the paired one-sided Wilcoxon p-value that the gain travels farther (the
 rollouts where both found a grasp; issue 14's "travel no worse": a small p would say the gain costs travel), and,
-where a gain-on run folder holds ``solvable.json`` (``avplug-bench solvable DIR``), "extracted of solvable".
+where a gain-on run folder holds ``solvable_any_aim.json`` (``avplug-bench solvable DIR --aims any``) or else
+``solvable.json`` (``avplug-bench solvable DIR``, the lattice's two aims), "extracted of solvable": the any-aim
+search tries far more views, so it is used when both exist.
 """
 from __future__ import annotations
 
@@ -84,13 +86,15 @@ def compact_table(rows: list[dict], travel_p: Optional[dict] = None, solvable: O
 
 
 def load_solvable(paths: list[Path]) -> dict:
-    """(target, scene, tier) -> row of each run's ``solvable.json`` (``avplug-bench solvable``) of AVPLUG, if any."""
+    """(target, scene, tier) -> row of each run's ``solvable_any_aim.json``, else ``solvable.json`` (``avplug-bench
+    solvable [--aims any]``) of AVPLUG, if any."""
     import json
 
     out = {}
     for path in paths:
-        f = Path(path) / 'solvable.json'
-        if f.is_file():
+        f = next((Path(path) / name for name in ('solvable_any_aim.json', 'solvable.json')
+                  if (Path(path) / name).is_file()), None)
+        if f is not None:
             data = json.loads(f.read_text())
             if data.get('summary', {}).get('policy', 'avplug') == 'avplug':
                 out.update({(r['target'], r['scene'], int(r['tier'])): r for r in data.get('configs', [])})

@@ -105,6 +105,20 @@ class SimGraspOracle:
         return match_grasps(self._grasps, T_obj, frame.T_world_camera, frame.depth_m, frame.intrinsics, self.dexnet,
                             quality=self._quality_for(T_obj))
 
+    def robust_grasps_world(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The precomputed grasps that seal and reach the quality threshold in the target's current pose, whatever
+        the view (``dexnet3`` only): (contacts M x 3, approaches M x 3 unit, into the surface; world frame, metres;
+        qualities M), best quality first. A grasp is available from a view only if it is among these."""
+        if self.kind != 'dexnet3':
+            raise ValueError('robust_grasps_world() is the dexnet3 oracle\'s; the planarity planner has no precomputed '
+                             'grasps')
+        T_obj = self.world.scene.object_pose(self.world.scene.target)
+        quality = self._quality_for(T_obj)[0]
+        idx = np.flatnonzero(self._grasps.seal_ok & (quality >= self.dexnet.quality_threshold))
+        idx = idx[np.argsort(-quality[idx], kind='stable')]
+        contacts = self._grasps.contacts_obj[idx] @ T_obj[:3, :3].T + T_obj[:3, 3]
+        return contacts, self._grasps.approaches_obj[idx] @ T_obj[:3, :3].T, quality[idx]
+
     @property
     def surface(self) -> SceneSurface:
         """The true scene's exact surfaces the tool-path check tests (``grasp_execution.tool_path_blocked``)."""

@@ -300,3 +300,86 @@ def test_oracle_wrench_sensitivity_script_bad_arguments_exit_2_with_one_line(cap
     assert exc.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and needle in err[0]
+
+
+# --- the any-aim search (sim_bridge/bench/aim_search.py) ------------------------------------------------------------
+
+def test_look_at_grid_spans_the_worksurface_with_its_centre_and_edges():
+    from sim_bridge.bench.aim_search import look_at_grid
+
+    grid = look_at_grid(0.2, 0.05)
+    assert grid.shape == (81, 3) and np.all(grid[:, 2] == 0.0)
+    assert any(np.allclose(p, 0.0) for p in grid)
+    assert grid[:, 0].min() == -0.2 and grid[:, 1].max() == 0.2
+    assert np.allclose(np.diff(np.unique(grid[:, 0])), 0.05)
+    assert len(look_at_grid(0.2, 0.07)) == 49  # 0.4 m in 6 steps of 0.067 m: never wider than asked
+
+
+def test_offering_views_need_the_axis_within_psi_and_the_contact_in_the_image_cone():
+    from sim_bridge.bench.aim_search import offering_views
+
+    contact, approach = np.array([0.0, 0.0, 0.05]), np.array([0.0, 1.0, 0.0])  # a vertical face, approached along +y
+    positions = np.array([[0.0, -0.5, 0.05],   # axis along the approach, the contact on it
+                          [0.0, -0.5, 0.05],   # axis 20 degrees off the approach
+                          [0.3, -0.5, 0.05],   # axis along the approach, the contact 31 degrees off it
+                          [0.1, -0.5, 0.05]])  # the same, 11 degrees off: off-centre in the image, still inside
+    tilt = np.radians(20.0)
+    axes = np.array([[0.0, 1.0, 0.0], [0.0, np.cos(tilt), -np.sin(tilt)], [0.0, 1.0, 0.0], [0.0, 1.0, 0.0]])
+    assert offering_views(positions, axes, contact, approach, 15.0, 25.0).tolist() == [0, 3]
+    assert offering_views(positions, axes, contact, approach, 25.0, 35.0).tolist() == [0, 1, 2, 3]
+
+
+def test_candidate_views_hold_the_lattice_probes_two_poses_at_every_position():
+    from avplug_nodes.core.grid_search import GridSearchPlanner
+    from avplug_nodes.core.sphere import SCENE_SPHERES
+    from sim_bridge.bench.aim_search import AimSearchParams, candidate_views
+
+    sphere = SCENE_SPHERES['counter']
+    lattice = np.array([v.p for v in GridSearchPlanner(sphere).grid_views()])
+    centre = np.array([-0.05, 0.1, 0.04])
+    P, C = candidate_views(sphere, lattice, centre, AimSearchParams(num_positions=50))
+    per_position = 81 + 1
+    assert P.shape == C.shape == ((len(lattice) + 50) * per_position, 3)
+    assert np.all(C[:, 2] == 0.0) and np.all(np.abs(C[:, :2]) <= 0.2 + 1e-12)
+    i = 7  # a lattice position: its rows look at the worksurface centre and through the target, among others
+    rows = slice(i * per_position, (i + 1) * per_position)
+    assert np.allclose(P[rows], lattice[i])
+    assert any(np.allclose(c, 0.0) for c in C[rows])
+    assert np.allclose(C[rows][-1], aim_through(lattice[i], centre, sphere))
+    assert np.all(sphere.contains(P[len(lattice) * per_position:]))
+
+
+def test_the_any_aim_search_solves_a_scene_the_lattice_probe_calls_unsolvable():
+    """The mug on counter tier 2, rollout #60 (seed 0): no lattice position solves it looking at the worksurface
+    centre or through the mug (docs/bench_targets_100_seed0/mug_gain_on/solvable.json), but NBV extracted it from a
+    view aimed elsewhere. The search finds a view whose frame the run's own judge accepts, aimed at neither."""
+    from sim_bridge.bench.aim_search import probe_any_aim
+
+    probe = {'probe': 'any_aim', 'stop_at_first': True, 'scene': 'counter', 'tier': 2, 'target': 'mug',
+             'seed': rollout_seed(0, 'counter', 2, 60), 'index': 60, 'oracle': 'dexnet3', 'sensing': 'ideal',
+             'detector': 'ground_truth'}
+    out = probe_any_aim(probe)
+    assert out['solvable'] is True, out
+    assert 0 < out['grasps_path_free'] <= out['grasps_offered'] <= out['grasps'] and 1 <= out['renders'] <= 400
+    view = out['first_graspable_view']
+    assert not np.allclose(view['look_at'], 0.0)
+    p, c = np.array(view['position']), np.array(view['look_at'])
+    from sim_bridge.world import SceneConfig, SimWorld
+
+    world = SimWorld(SceneConfig('counter', 2, probe['seed'], target='mug'))
+    try:
+        centre = world.target_centre_m()
+    finally:
+        world.close()
+    axis, to_centre = (c - p) / np.linalg.norm(c - p), (centre - p) / np.linalg.norm(centre - p)
+    assert np.degrees(np.arccos(np.clip(axis @ to_centre, -1.0, 1.0))) > 5.0  # not aimed through the mug
+
+
+def test_solvable_cli_refuses_any_aims_on_a_planarity_run(tmp_path):
+    run = tmp_path / 'run'
+    run.mkdir()
+    (run / 'results.json').write_text(json.dumps({'rollouts': [_record(0, False)], 'summary': {'oracle': 'planarity'}}))
+    proc = _cli(str(run), '--aims', 'any', '--jobs', '0', cwd=tmp_path)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1 and 'needs a run judged by the dexnet3 oracle' in lines[0]
+    assert not list(run.glob('solvable*'))

@@ -256,6 +256,13 @@ def test_bench_gain_off_records_tabulate_beside_the_gain(tmp_path, capsys):
     solvable_rollouts = solv_row['rollouts'] - solv_row['unsolvable']
     (row,) = [ln for ln in lines if ln.startswith('| A19 bulb | Tabletop | 1 |')]
     assert row.endswith(f"({solv_row['extracted']}/{solvable_rollouts}) |"), row
+    # an any-aim search beside it (`avplug-bench solvable --aims any`) tries more views: its table is used instead
+    (any_row,) = tabulate(recs, [{**p, 'solvable': True} for p in probes], 'avplug')
+    (tmp_path / 'avplug' / 'solvable_any_aim.json').write_text(json.dumps({'configs': [any_row],
+                                                                           'summary': {'policy': 'avplug'}}))
+    assert combine.main(['--gain-on', *split, '--gain-off', str(tmp_path / 'off'), '--compact']) == 0
+    (row,) = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith('| A19 bulb | Tabletop | 1 |')]
+    assert row.endswith(f"({any_row['extracted']}/{any_row['rollouts']}) |"), row
 
 
 def test_gridsearch_vs_difficulty_script_ranks_harder_scenes_against_more_steps(tmp_path, capsys):

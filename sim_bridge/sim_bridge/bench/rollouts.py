@@ -358,6 +358,10 @@ def run_task(task: dict) -> list[dict]:
     crashes recorded: one record per config)."""
     if task.get('probe'):
         try:
+            if task['probe'] == 'any_aim':
+                from sim_bridge.bench.aim_search import probe_any_aim
+
+                return [probe_any_aim(task)]
             return [probe_lattice(task)]
         except Exception as exc:  # noqa: BLE001 — a broken probe is reported, the benchmark goes on
             return [{**task, 'failure': f'crash: {type(exc).__name__}: {exc}'}]

@@ -15,7 +15,11 @@ on the lattice*. A rollout that extracted its target is solvable by definition, 
 
 The lattice is a 5-degree sample of V (630 tabletop / 259 counter positions); a policy whose views lie between
 lattice points, or aim elsewhere, could still find a grasp, and a noisy sensor's judgement is of one frame per pose,
-so "unsolvable" is evidence, not proof. Only scenes the run built from the tiers are probed (a scene-file run is
+so "unsolvable" is evidence, not proof. ``--aims any`` (runs judged by the Dex-Net 3.0 oracle) searches far more
+aims instead: the grasp-driven search of ``sim_bridge.bench.aim_search`` (positions uniform on V besides the lattice's,
+a 5 cm grid of look-at points over the worksurface plus the aim through the target, only views that could offer one
+of the oracle's grasps rendered), and writes DIR/solvable_any_aim.json and .md, leaving the lattice's files as they
+are. Only scenes the run built from the tiers are probed (a scene-file run is
 refused). The probes run in the benchmark's worker pool (``--jobs``); a stop (Ctrl-C / SIGTERM) writes what was
 probed.
 
@@ -36,6 +40,8 @@ from avplug_nodes import shutdown
 from avplug_nodes.tools.cli import int_at_least, one_line_error
 
 SOLVABLE_STRIDE = 1  # every lattice position: a miss is called unsolvable only if the whole lattice fails
+AIMS = ('lattice', 'any')
+OUTPUT_STEM = {'lattice': 'solvable', 'any': 'solvable_any_aim'}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -46,20 +52,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--policy', default='avplug', choices=POLICIES, help="whose misses are probed")
     parser.add_argument('--stride', type=int_at_least(1), default=SOLVABLE_STRIDE,
                         help='probe every N-th lattice view (default 1: all of them)')
+    parser.add_argument('--aims', default='lattice', choices=AIMS,
+                        help="lattice: the lattice's positions, each looking at the worksurface centre and through the "
+                             "target (default); any: the any-aim search (dexnet3 runs only)")
     parser.add_argument('--jobs', type=int_at_least(0), default=max(1, os.cpu_count() or 1),
                         help='parallel worker processes (0: run in this process)')
 
 
-def miss_probes(records: Sequence[dict], summary: dict, policy: str, stride: int) -> list[dict]:
-    """One early-stopping lattice probe per rollout of ``policy`` that did not extract its target, with the run's
-    oracle, sensing, detector and grasp parameters (a record's own value first)."""
+def miss_probes(records: Sequence[dict], summary: dict, policy: str, stride: int, aims: str = 'lattice') -> list[dict]:
+    """One early-stopping probe per rollout of ``policy`` that did not extract its target (``aims`` 'lattice': the
+    lattice walk; 'any': the any-aim search), with the run's oracle, sensing, detector and grasp parameters (a
+    record's own value first)."""
     from sim_bridge.bench.report_table import target_of
 
     probes = []
     for r in records:
         if r['policy'] != policy or r.get('success'):
             continue
-        probes.append({'probe': 'lattice', 'stop_at_first': True, 'stride': int(stride),
+        probes.append({'probe': 'any_aim' if aims == 'any' else 'lattice', 'stop_at_first': True,
+                       'stride': int(stride),
                        'scene': r['scene'], 'tier': int(r['tier']), 'target': target_of(r),
                        'seed': int(r['seed']), 'index': int(r.get('index', 0)),
                        'oracle': r.get('oracle') or summary.get('oracle') or 'dexnet3',
@@ -112,11 +123,12 @@ def extracted_of_solvable_text(row: Optional[dict]) -> str:
     return f"{100.0 * row['extracted_of_solvable']:.0f} % ({row['extracted']}/{row['rollouts'] - row['unsolvable']})"
 
 
-def format_solvable(rows: Sequence[dict]) -> str:
-    """Markdown table of ``tabulate``'s rows."""
+def format_solvable(rows: Sequence[dict], searched: str = 'lattice') -> str:
+    """Markdown table of ``tabulate``'s rows; ``searched`` names the probe ('lattice', 'any aim')."""
     from sim_bridge.bench.report_table import target_label
 
-    lines = ['| Target | Scene | Tier | Extracted | Misses | Probed | Unsolvable on the lattice | '
+    column = 'Unsolvable on the lattice' if searched == 'lattice' else f'Unsolvable, {searched}'
+    lines = [f'| Target | Scene | Tier | Extracted | Misses | Probed | {column} | '
              'Extracted of solvable |',
              '|---|---|---|---:|---:|---:|---|---:|']
     for r in rows:
@@ -149,26 +161,32 @@ def main(args: argparse.Namespace) -> int:
     if not any(r['policy'] == args.policy for r in records):
         return _fail(f'{args.results} holds no {args.policy} rollouts')
 
+    if args.aims == 'any' and (summary.get('oracle') or 'dexnet3') != 'dexnet3':
+        return _fail(f"--aims any needs a run judged by the dexnet3 oracle (its grasps are known before any view); "
+                     f"{args.results} was judged by {summary.get('oracle')!r}")
+
     t0 = time.monotonic()
-    tasks = miss_probes(records, summary, args.policy, args.stride)
+    tasks = miss_probes(records, summary, args.policy, args.stride, args.aims)
     progress = _Progress(len(tasks), label='avplug-bench solvable', missed='unsolvable')
     slots: list[Optional[list]] = [None] * len(tasks)
     with shutdown.deferred():  # writing the results is never cut short
         interrupted = run_keeping_results(lambda: run_local(tasks, args.jobs, progress, slots), progress)
         probes = [p for results in slots if results for p in results]
         rows = tabulate(records, probes, args.policy)
-        out_summary = {'policy': args.policy, 'stride': args.stride, 'misses': len(tasks), 'probed': len(probes),
-                       'interrupted': interrupted, 'wall_s': round(time.monotonic() - t0, 1),
+        out_summary = {'policy': args.policy, 'aims': args.aims, 'stride': args.stride, 'misses': len(tasks),
+                       'probed': len(probes), 'interrupted': interrupted, 'wall_s': round(time.monotonic() - t0, 1),
                        'jobs': args.jobs, 'results': str(args.results)}
-        shutdown.write_text_atomic(args.results / 'solvable.json', json.dumps(
+        stem = OUTPUT_STEM[args.aims]
+        shutdown.write_text_atomic(args.results / f'{stem}.json', json.dumps(
             {'probes': probes, 'configs': rows, 'summary': out_summary}, indent=1) + '\n')
-        table = format_solvable(rows)
-        header = (f"Misses of {args.policy} probed on the GridSearch lattice (stride {args.stride}, stop at the first "
-                  f"graspable view), oracle {summary.get('oracle', 'dexnet3')}: {len(probes)} of {len(tasks)} "
-                  f"misses, {out_summary['wall_s']:.0f} s wall, {args.jobs} jobs."
+        table = format_solvable(rows, 'lattice' if args.aims == 'lattice' else 'any aim')
+        how = (f'on the GridSearch lattice (stride {args.stride}, stop at the first graspable view)'
+               if args.aims == 'lattice' else 'with the any-aim search (stop at the first graspable view)')
+        header = (f"Misses of {args.policy} probed {how}, oracle {summary.get('oracle', 'dexnet3')}: {len(probes)} "
+                  f"of {len(tasks)} misses, {out_summary['wall_s']:.0f} s wall, {args.jobs} jobs."
                   + (f' Interrupted by {interrupted}.' if interrupted else '') + '\n\n')
-        shutdown.write_text_atomic(args.results / 'solvable.md', header + table)
+        shutdown.write_text_atomic(args.results / f'{stem}.md', header + table)
         print(table)
-        print(json.dumps({'solvable_json': str(args.results / 'solvable.json'), **out_summary,
+        print(json.dumps({'solvable_json': str(args.results / f'{stem}.json'), **out_summary,
                           'unsolvable': sum(r['unsolvable'] for r in rows)}))
     return 0
