@@ -318,3 +318,42 @@ def test_gridsearch_lattice_bands_script_counts_the_starts_whose_raster_reaches_
     assert not reached[grid.rows[-1]].any()  # 17 rows below the top: more than 2 rows of views away
     assert script.starts_reaching(grid, zenith_only, len(theta)).all()
     assert not script.starts_reaching(grid, np.zeros(len(theta), dtype=bool), len(theta)).any()
+
+
+def test_compare_runs_script_pairs_two_runs_rollout_by_rollout(tmp_path, capsys):
+    """scripts/compare_runs.py: a variant two steps faster in every found pair, with one more extraction, gives a
+    small 'B fewer' p, a 'B more' p of 1, and the extraction counts; runs on other scenes (seeds) are refused."""
+    import json
+
+    from scipy.stats import wilcoxon
+
+    base = [r for r in _synthetic_records(np.random.default_rng(5)) if r['policy'] == 'avplug']
+    variant = [{**r, 'steps': max(0, r['steps'] - 2)} for r in base]
+    miss = next(i for i, r in enumerate(base) if not r['success'] and (r['scene'], r['tier']) == ('tabletop', 1))
+    variant[miss] = {**variant[miss], 'success': True, 'grasp_found': True}
+    for name, rows in (('a', base), ('b', variant)):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / 'results.json').write_text(json.dumps({'rollouts': rows}))
+    script = load_script('compare_runs')
+    (row,) = [r for r in script.compare(base, variant, 'avplug', 212) if (r['scene'], r['tier']) == ('tabletop', 1)]
+    ours = [r for r in base if (r['scene'], r['tier']) == ('tabletop', 1)]
+    assert row['pairs'] == len(ours)
+    extracted = sum(r['success'] for r in ours)
+    assert (row['extracted_a'], row['extracted_b']) == (extracted, extracted + 1)
+    assert (row['only_a'], row['only_b']) == (0, 1)
+    steps_a = [r['steps'] if r['grasp_found'] else 213 for r in ours]
+    steps_b = [r['steps'] if r['grasp_found'] else 213
+               for r in [v for v in variant if (v['scene'], v['tier']) == ('tabletop', 1)]]
+    assert row['p_b_fewer'] == pytest.approx(wilcoxon(steps_b, steps_a, alternative='less').pvalue)
+    assert row['p_b_more'] > 0.5
+    assert script.main([str(tmp_path / 'a'), str(tmp_path / 'b'), '--label-b', 'off-axis',
+                        '--out', str(tmp_path / 't.md')]) == 0
+    out = capsys.readouterr().out
+    assert '| steps: A / off-axis |' in out and (tmp_path / 't.md').read_text() == out
+    other = [{**r, 'seed': r['seed'] + 1} for r in base]
+    (tmp_path / 'c').mkdir()
+    (tmp_path / 'c' / 'results.json').write_text(json.dumps({'rollouts': other}))
+    with pytest.raises(SystemExit) as exc:
+        script.main([str(tmp_path / 'a'), str(tmp_path / 'c')])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert exc.value.code == 2 and len(err) == 1 and 'not on the same scenes' in err[0]

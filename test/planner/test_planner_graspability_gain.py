@@ -453,8 +453,43 @@ def test_planner_graspability_parameters_are_declared_with_ranges():
     meta = field_metadata(AvplugParams)
     for name in ('graspability_gain', 'graspability_weight', 'graspability_unknown_prior',
                  'graspability_model_weight', 'graspability_reference_cups', 'graspability_elements',
-                 'num_grasp_views', 'grasp_view_tilt_deg', 'max_graspability_rays'):
+                 'num_grasp_views', 'grasp_view_tilt_deg', 'grasp_view_off_axis_deg', 'max_graspability_rays'):
         assert meta[name]['description']
     with pytest.raises(ParamError, match='graspability_unknown_prior'):
         AvplugParams(graspability_unknown_prior=1.5)
+    with pytest.raises(ParamError, match='grasp_view_off_axis_deg'):
+        AvplugParams(grasp_view_off_axis_deg=-5.0)
     assert set(SCENARIOS) >= {'bulb_partial', 'bulb_full', 'box_partial'}
+
+
+def test_off_axis_grasp_views_keep_the_axis_and_put_the_anchor_off_the_image_centre(mesh):
+    """``grasp_view_off_axis_deg``: besides the views on each anchor's axis line (the same views, in the same order,
+    as without it), cameras placed that far around the line, their axis parallel to it: the anchor's normal within the
+    tilt of the axis, the anchor exactly that far off the axis (inside the FOV cone), the look-at on the
+    worksurface."""
+    T = lying_box_pose(0.0, 0.0, 0.0)
+    camera = TABLETOP.position(50.0, 20.0)
+    occ, pts = box_scene(T, camera)
+    planner = AvplugPlanner(TABLETOP, mesh, ON)
+    cur = View.from_arrays(camera)
+    planner.reset(cur)
+    planner.plan(occ, pts, cur, np.random.default_rng(0))
+    elements, _ = planner.surface_elements(occ.support_plane_slice(), np.zeros((0, 3)))
+    on_line = gg.grasp_view_candidates(TABLETOP, elements, 24, 10.0)
+    P, C, anchor = gg.grasp_view_candidates(TABLETOP, elements, 24, 10.0, 0.0, 18.0)
+    assert len(P) > 2 * len(on_line[0])
+    assert TABLETOP.contains(P).all() and TABLETOP.on_worksurface(C[:, :2]).all() and np.all(C[:, 2] == 0.0)
+    np.testing.assert_allclose(np.linalg.norm(P, axis=1), TABLETOP.radius_m)
+    keys = {tuple(np.round(np.concatenate([p, c]), 12)) for p, c in zip(*on_line[:2])}
+    off_angles = []
+    for p, c, j in zip(P, C, anchor):
+        v = View.from_arrays(p, c)
+        assert axis_angle_deg(v, elements.normals[j]) <= 10.0 + 1e-6
+        rel = elements.points[j] - p
+        off = np.degrees(np.arccos(np.clip(rel @ v.optical_axis / np.linalg.norm(rel), -1.0, 1.0)))
+        if tuple(np.round(np.concatenate([p, c]), 12)) in keys:
+            assert off < 1e-5
+        else:
+            off_angles.append(off)
+    np.testing.assert_allclose(off_angles, 18.0, atol=1e-6)
+    assert len(off_angles) == len(P) - len(on_line[0])

@@ -36,6 +36,7 @@ view_planner:
     graspability_elements: 600        # surface elements over the whole model (sets their spacing)
     num_grasp_views: 24               # elements the grasp views are aimed at along their normals, 7 directions each
     grasp_view_tilt_deg: 10.0         # tilt of 6 of those directions from the normal (below psi = 15 deg)
+    grasp_view_off_axis_deg: 0.0      # cameras this far around each grasp view's axis line, looking parallel (0: none)
     max_graspability_rays: 20000      # (view, element) pairs cast for G per plan
 
 arm_executive:

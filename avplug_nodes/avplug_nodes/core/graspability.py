@@ -49,7 +49,10 @@ Candidate views aimed at elements along their normals (``grasp_view_candidates``
 ``tilt_deg`` (< psi) from it, one of them towards +z (a vertical face is reached by an axis that descends onto the
 worksurface); p where the ray x + t u meets V, c where the line p -> x meets the support plane; kept when p lies in
 V's theta / phi limits above x and c on the worksurface. Such a view's optical axis passes through the anchor with
-its normal within ``tilt_deg`` of the axis: exactly what the grasp planner needs.
+its normal within ``tilt_deg`` of the axis: exactly what the grasp planner needs. With ``off_axis_deg`` > 0, per
+anchor and direction u six more: p where the ray x + t w meets V, w = u turned ``off_axis_deg`` away from it (six
+ways around u), and c where the line from p along -u meets the support plane: the axis still within ``tilt_deg``
+of the normal, the anchor ``off_axis_deg`` off the image centre (keep it inside the FOV cone for G to count it).
 
 Units: metres, m^2, degrees. Frames: world (z up, worksurface z = 0); the mesh in its object frame.
 """
@@ -455,9 +458,11 @@ def graspability(occ_map, positions: np.ndarray, look_at: np.ndarray, elements: 
 
 
 def grasp_view_candidates(sphere, elements: SurfaceElements, num_anchors: int, tilt_deg: float,
-                          plane_z_m: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                          plane_z_m: float = 0.0, off_axis_deg: float = 0.0
+                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Views aimed at elements along their normals (module docstring): (positions N x 3 on V, look-at points N x 3
-    on the worksurface, anchor element index N)."""
+    on the worksurface, anchor element index N). ``off_axis_deg`` > 0 adds, per anchor and axis, six views whose
+    camera sits ``off_axis_deg`` around the axis line (the axis kept parallel, the anchor off the image centre)."""
     empty = (np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, dtype=np.int64))
     m = len(elements)
     if m == 0 or num_anchors < 1:
@@ -485,18 +490,37 @@ def grasp_view_candidates(sphere, elements: SurfaceElements, num_anchors: int, t
     az = np.radians(np.arange(6) * 60.0)
     tilted = (np.cos(t) * n[:, None, :] + np.sin(t) * (np.cos(az)[None, :, None] * e1[:, None, :]
                                                         + np.sin(az)[None, :, None] * e2[:, None, :]))
-    U = np.concatenate([n[:, None, :], tilted], axis=1)  # K x 7 x 3
-    xx = np.broadcast_to(x[:, None, :], U.shape)
-    b = (xx * U).sum(axis=2)
-    disc = b * b - ((xx * xx).sum(axis=2) - sphere.radius_m ** 2)
+    U = np.concatenate([n[:, None, :], tilted], axis=1)  # K x 7 x 3: from the anchor towards the camera
+    # W: where the camera sits, seen from the anchor; the axis is -U either way
+    W = U[:, :, None, :]
+    if off_axis_deg > 0.0:
+        f1 = up[None, None, :] - U[..., 2:3] * U
+        flat_u = np.linalg.norm(f1, axis=2) < 1e-6
+        f1[flat_u] = np.array([1.0, 0.0, 0.0]) - U[flat_u][:, 0:1] * U[flat_u]
+        f1 /= np.linalg.norm(f1, axis=2, keepdims=True)
+        f2 = np.cross(U, f1)
+        b_ = np.radians(off_axis_deg)
+        off = (np.cos(b_) * U[:, :, None, :] + np.sin(b_) * (np.cos(az)[None, None, :, None] * f1[:, :, None, :]
+                                                            + np.sin(az)[None, None, :, None] * f2[:, :, None, :]))
+        W = np.concatenate([W, off], axis=2)  # K x 7 x 7 x 3
+    xx = np.broadcast_to(x[:, None, None, :], W.shape)
+    Ub = np.broadcast_to(U[:, :, None, :], W.shape)
+    b = (xx * W).sum(axis=3)
+    disc = b * b - ((xx * xx).sum(axis=3) - sphere.radius_m ** 2)
     s = -b + np.sqrt(np.maximum(disc, 0.0))
-    Pv = xx + U * s[..., None]
-    anchor = np.broadcast_to(A[:, None], U.shape[:2])
-    Pv, xx, anchor = Pv.reshape(-1, 3), xx.reshape(-1, 3), anchor.reshape(-1)
-    ok = (disc.reshape(-1) > 0) & (Pv[:, 2] > xx[:, 2] + 1e-3)
+    Pv = xx + W * s[..., None]
+    anchor = np.broadcast_to(A[:, None, None], W.shape[:3])
+    on_line = np.zeros(W.shape[:3], dtype=bool)
+    on_line[:, :, 0] = True
+    Pv, xx, Ub, anchor = Pv.reshape(-1, 3), xx.reshape(-1, 3), Ub.reshape(-1, 3), anchor.reshape(-1)
+    on_line = on_line.reshape(-1)
+    ok = (disc.reshape(-1) > 0) & (Pv[:, 2] > xx[:, 2] + 1e-3) & (Ub[:, 2] > 1e-6)
     with np.errstate(divide='ignore', invalid='ignore'):
-        k = (Pv[:, 2] - plane_z_m) / (Pv[:, 2] - xx[:, 2])
-        Cv = Pv + (xx - Pv) * k[:, None]
+        # the axis -u from p down to the support plane: through the anchor for a camera on its line (computed as
+        # the line p -> x), parallel to it for an off-axis camera
+        k_line = (Pv[:, 2] - plane_z_m) / (Pv[:, 2] - xx[:, 2])
+        k_off = (Pv[:, 2] - plane_z_m) / Ub[:, 2]
+        Cv = np.where(on_line[:, None], Pv + (xx - Pv) * k_line[:, None], Pv - Ub * k_off[:, None])
     Cv[:, 2] = plane_z_m
     ok &= np.isfinite(Cv).all(axis=1)
     ok &= sphere.contains(Pv) & sphere.on_worksurface(Cv[:, :2])

@@ -94,8 +94,13 @@ One ``plan`` call, on the occupancy map M of the current episode (states -1 unkn
    surface (G = 1 saturates) the travel term picks the nearest. Views with G > 0 are ranked even with Delta I = 0
    (ties: Delta I, then G). Candidates also include **grasp views** (``num_grasp_views`` elements spread by
    farthest-point order, each along its normal and 6 directions ``grasp_view_tilt_deg`` from it; p on V within its
-   theta / phi limits, c on the worksurface, the axis through the element; their Delta I is not computed: 0); the
-   revisit and refused-view rules apply to them as to all. Fully occluded (no target points): G is never computed
+   theta / phi limits, c on the worksurface, the axis through the element; their Delta I is not computed: 0) and,
+   with ``grasp_view_off_axis_deg`` > 0, **off-axis grasp views**: the camera that far around each of those axis
+   lines, six ways, its axis parallel to the line, so the element sits off the image centre. The grasp needs the
+   approach within psi of the optical axis, not the contact on it: under the counter's wall cabinet the views on a
+   horizontal normal's line lie below V or in the cabinet, while a camera 20 deg around it, looking parallel, can
+   see the contact from the front (``avplug-bench solvable --aims any`` found such views solving counter scenes no
+   view on the line solves). The revisit and refused-view rules apply to them as to all. Fully occluded (no target points): G is never computed
    and the plan is exactly steps 1-7's; with the gain off (the seed's AVPLUG), likewise for every case
    (``test/planner/test_planner_graspability_gain.py`` holds plans recorded before the gain existed). On by default
    since it won on the four targets (README "Four targets and the graspability gain": fewer steps in 22 of 24
@@ -188,6 +193,9 @@ class AvplugParams:
                                      '(step 8; 0: none)', low=0)
     grasp_view_tilt_deg: float = param(10.0, "tilt of a grasp view's 6 extra directions from the element normal "
                                              "(deg; below the grasp planner's psi)", low=0.0, high=90.0)
+    grasp_view_off_axis_deg: float = param(0.0, "also place each grasp view's camera this far around its axis line, "
+                                                "six ways, the axis kept parallel (the element off the image centre; "
+                                                "step 8; 0: none)", low=0.0, high=60.0)
     max_graspability_rays: int = param(20000, '(view, element) pairs cast for G per plan; an even subset when more '
                                               '(step 8)', low=1)
 
@@ -645,7 +653,8 @@ class AvplugPlanner:
         if not len(elements):
             return np.zeros(len(P)), P, C, gains, is_target, is_grasp
         Pg, Cg, _ = grasp_gain.grasp_view_candidates(self.sphere, elements, p.num_grasp_views,
-                                                     p.grasp_view_tilt_deg, float(sl.z_m))
+                                                     p.grasp_view_tilt_deg, float(sl.z_m),
+                                                     p.grasp_view_off_axis_deg)
         info['num_grasp_views'] = int(len(Pg))
         ng = len(Pg)
         P, C = np.concatenate([P, Pg]), np.concatenate([C, Cg])

@@ -1,0 +1,136 @@
+#!/usr/bin/env python3
+"""Does a change help? Two ``avplug-bench rollouts`` runs of one policy on the same scenes, seeds and start views
+(a baseline A and a variant B, e.g. the same command with and without a ``--planner-param``), compared rollout by
+rollout, one row per (target, scene, tier).
+
+Per configuration: paired rollouts (the same index in both; a pair whose seeds differ is an error: the runs are not
+comparable), median steps of each (over the rollouts that found a grasp) and the paired one-sided Wilcoxon p-values
+that B takes fewer steps and that B takes more (a rollout without a grasp counted at ``--max-steps`` + 1), executed
+extraction of each and the rollouts only one of them extracted, median travel of each, and the median plan time of
+each (over all plans; runs under different load are not a timing comparison). The table is printed and, with
+``--out``, written.
+
+Usage: .venv/bin/python scripts/compare_runs.py A_DIR B_DIR [--policy avplug] [--label-a base] [--label-b variant]
+       [--max-steps 212] [--out T.md]
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from avplug_nodes.tools.cli import int_at_least, one_line_error
+
+
+def _median(values) -> Optional[float]:
+    values = [v for v in values if v is not None]
+    return float(np.median(values)) if values else None
+
+
+def _plan_ms(record: dict) -> list[float]:
+    import json
+
+    ms = record.get('plan_ms') or []
+    if isinstance(ms, str):  # the benchmark stores the list as a JSON string
+        ms = json.loads(ms)
+    return [float(v) for v in ms]
+
+
+def compare(a_records: list[dict], b_records: list[dict], policy: str, max_steps: int) -> list[dict]:
+    """One dict per configuration of the pairs (module docstring). Raises ValueError when a pair's seeds differ."""
+    from sim_bridge.bench.report_table import config_rank, target_of, wilcoxon_less
+
+    def by_key(records):
+        return {(target_of(r), r['scene'], int(r['tier']), int(r.get('index', 0))): r
+                for r in records if r['policy'] == policy}
+
+    a, b = by_key(a_records), by_key(b_records)
+    configs: dict = {}
+    for key in sorted(set(a) & set(b)):
+        ra, rb = a[key], b[key]
+        if int(ra['seed']) != int(rb['seed']):
+            raise ValueError(f'{key[0]} {key[1]} tier {key[2]} #{key[3]}: seed {ra["seed"]} in A, {rb["seed"]} in B; '
+                             'the runs are not on the same scenes')
+        configs.setdefault(key[:3], []).append((ra, rb))
+    rows = []
+    for cfg in sorted(configs, key=config_rank):
+        pairs = configs[cfg]
+
+        def steps(r):
+            return float(r['steps']) if r.get('grasp_found') else float(max_steps + 1)
+
+        sa, sb = [steps(ra) for ra, _ in pairs], [steps(rb) for _, rb in pairs]
+        ea = [bool(ra.get('success')) for ra, _ in pairs]
+        eb = [bool(rb.get('success')) for _, rb in pairs]
+        rows.append({'target': cfg[0], 'scene': cfg[1], 'tier': cfg[2], 'pairs': len(pairs),
+                     'steps_a': _median([ra['steps'] for ra, _ in pairs if ra.get('grasp_found')]),
+                     'steps_b': _median([rb['steps'] for _, rb in pairs if rb.get('grasp_found')]),
+                     'p_b_fewer': wilcoxon_less(sb, sa), 'p_b_more': wilcoxon_less(sa, sb),
+                     'extracted_a': sum(ea), 'extracted_b': sum(eb),
+                     'only_a': sum(x and not y for x, y in zip(ea, eb)),
+                     'only_b': sum(y and not x for x, y in zip(ea, eb)),
+                     'travel_a': _median([ra.get('distance_m') for ra, _ in pairs if ra.get('grasp_found')]),
+                     'travel_b': _median([rb.get('distance_m') for _, rb in pairs if rb.get('grasp_found')]),
+                     'plan_ms_a': _median([v for ra, _ in pairs for v in _plan_ms(ra)]),
+                     'plan_ms_b': _median([v for _, rb in pairs for v in _plan_ms(rb)])})
+    return rows
+
+
+def format_rows(rows: list[dict], label_a: str, label_b: str) -> str:
+    from sim_bridge.bench.report_table import target_label
+
+    def f(v, digits=1):
+        return '—' if v is None else f'{v:.{digits}f}'
+
+    def p(v):
+        return '—' if v is None else ('<0.001' if v < 1e-3 else f'{v:.3f}')
+
+    ab = f'{label_a} / {label_b}'
+    lines = [f'| Target | Scene | Tier | pairs | steps: {ab} | p ({label_b} fewer) | p ({label_b} more) | '
+             f'extracted: {ab} | only {label_a} / only {label_b} | travel [m]: {ab} | plan [ms]: {ab} |',
+             '|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|']
+    for r in rows:
+        n = r['pairs']
+        lines.append(f"| {target_label(r['target'])} | {r['scene'].capitalize()} | {r['tier']} | {n} "
+                     f"| {f(r['steps_a'])} / {f(r['steps_b'])} | {p(r['p_b_fewer'])} | {p(r['p_b_more'])} "
+                     f"| {100 * r['extracted_a'] / n:.0f} % / {100 * r['extracted_b'] / n:.0f} % "
+                     f"| {r['only_a']} / {r['only_b']} | {f(r['travel_a'], 2)} / {f(r['travel_b'], 2)} "
+                     f"| {f(r['plan_ms_a'])} / {f(r['plan_ms_b'])} |")
+    return '\n'.join(lines) + '\n'
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.error = one_line_error('compare_runs.py')
+    parser.add_argument('a', type=Path, help='the baseline run folder')
+    parser.add_argument('b', type=Path, help='the variant run folder')
+    parser.add_argument('--policy', default='avplug')
+    parser.add_argument('--label-a', default='A')
+    parser.add_argument('--label-b', default='B')
+    parser.add_argument('--max-steps', type=int_at_least(1), default=212)
+    parser.add_argument('--out', type=Path, default=None)
+    args = parser.parse_args(argv)
+    from sim_bridge.bench.report_table import load_results
+
+    try:
+        a, b = load_results(args.a), load_results(args.b)
+    except FileNotFoundError as exc:
+        parser.error(str(exc))
+    try:
+        rows = compare(a.get('rollouts') or [], b.get('rollouts') or [], args.policy, args.max_steps)
+    except ValueError as exc:
+        parser.error(str(exc))
+    if not rows:
+        parser.error(f'no {args.policy} rollout is in both runs')
+    table = format_rows(rows, args.label_a, args.label_b)
+    print(table, end='')
+    if args.out is not None:
+        args.out.write_text(table)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
