@@ -32,7 +32,7 @@ def test_tabulate_removes_only_unsolvable_misses_from_the_denominator():
     assert row['not_probed'] == [{'index': 3, 'reason': 'scene did not settle'}]
     assert row['extracted_of_solvable'] == pytest.approx(7 / 9)  # a miss the probe could not judge stays counted
     table = solvable.format_solvable([row])
-    assert '| Mug | Tabletop | 1 | 70 % (7/10) | 3 | 2 | 1 (#1) | 78 % (7/9) |' in table
+    assert '| Mug | Tabletop | 1 | 70 % (7/10) | 3 | 2 | 1 (#1) | 90 % (9/10) | 78 % (7/9) |' in table
 
 
 def test_miss_probes_take_only_the_policys_misses_with_the_runs_settings():

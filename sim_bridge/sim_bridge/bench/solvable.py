@@ -124,19 +124,23 @@ def extracted_of_solvable_text(row: Optional[dict]) -> str:
 
 
 def format_solvable(rows: Sequence[dict], searched: str = 'lattice') -> str:
-    """Markdown table of ``tabulate``'s rows; ``searched`` names the probe ('lattice', 'any aim')."""
+    """Markdown table of ``tabulate``'s rows; ``searched`` names the probe ('lattice', 'any aim'). "Best possible"
+    is the extraction a policy that solved every scene not shown unsolvable would reach (an upper bound only as far
+    as the probe's verdicts are)."""
     from sim_bridge.bench.report_table import target_label
 
     column = 'Unsolvable on the lattice' if searched == 'lattice' else f'Unsolvable, {searched}'
-    lines = [f'| Target | Scene | Tier | Extracted | Misses | Probed | {column} | '
+    lines = [f'| Target | Scene | Tier | Extracted | Misses | Probed | {column} | Best possible | '
              'Extracted of solvable |',
-             '|---|---|---|---:|---:|---:|---|---:|']
+             '|---|---|---|---:|---:|---:|---|---:|---:|']
     for r in rows:
         idx = ', '.join(f'#{i}' for i in r['unsolvable_indices'])
         of = extracted_of_solvable_text(r)
+        n, solvable = max(1, r['rollouts']), r['rollouts'] - r['unsolvable']
         lines.append(f"| {target_label(r['target'])} | {r['scene'].capitalize()} | {r['tier']} "
-                     f"| {100.0 * r['extracted'] / max(1, r['rollouts']):.0f} % ({r['extracted']}/{r['rollouts']}) "
-                     f"| {r['misses']} | {r['probed']} | {r['unsolvable']}{f' ({idx})' if idx else ''} | {of} |")
+                     f"| {100.0 * r['extracted'] / n:.0f} % ({r['extracted']}/{r['rollouts']}) "
+                     f"| {r['misses']} | {r['probed']} | {r['unsolvable']}{f' ({idx})' if idx else ''} "
+                     f"| {100.0 * solvable / n:.0f} % ({solvable}/{r['rollouts']}) | {of} |")
     return '\n'.join(lines) + '\n'
 
 
