@@ -30,7 +30,7 @@ from typing import Optional, Sequence
 
 import numba
 import numpy as np
-import open3d as o3d
+from sim_bridge.open3d_import import o3d
 import trimesh
 
 from avplug_msgs_py.camera_model import CameraIntrinsics

@@ -89,7 +89,7 @@ from pathlib import Path
 from typing import Optional, Union
 
 import numpy as np
-import open3d as o3d
+from sim_bridge.open3d_import import o3d
 import trimesh
 
 from avplug_msgs_py.camera_model import CameraIntrinsics

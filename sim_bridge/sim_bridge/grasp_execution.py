@@ -43,7 +43,7 @@ from dataclasses import dataclass, field
 from typing import Optional
 
 import numpy as np
-import open3d as o3d
+from sim_bridge.open3d_import import o3d
 import pybullet as pb
 import trimesh
 

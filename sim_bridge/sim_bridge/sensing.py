@@ -53,7 +53,7 @@ from typing import Optional, Union
 
 import numba
 import numpy as np
-import open3d as o3d
+from sim_bridge.open3d_import import o3d
 from scipy.special import ndtri
 
 from avplug_msgs_py.camera_model import CameraIntrinsics

@@ -43,7 +43,7 @@ def test_workcell_names_and_the_simulator_uses_the_same_boxes():
 def test_workcell_first_hit_distance_matches_ray_casting_on_the_boxes_meshes():
     """first_hit_distance_m: the distance to the first box face ahead of each ray (inf: none), as open3d's ray
     caster finds it on the simulator's meshes of the same boxes; from inside a box the distance is 0."""
-    import open3d as o3d
+    from sim_bridge.open3d_import import o3d
 
     from avplug_nodes.core.workcell import first_hit_distance_m
     from sim_bridge.scene import static_meshes

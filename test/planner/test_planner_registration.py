@@ -6,11 +6,11 @@ from __future__ import annotations
 
 
 import numpy as np
-import open3d as o3d
 import pytest
 import trimesh
 from scipy.spatial import cKDTree
 
+from sim_bridge.open3d_import import o3d
 from avplug_nodes.core.target_registration import (RegistrationParams, TargetRegistrar, TargetRegistration,
                                                    register_target, registrar_for)
 from sim_bridge import objects

@@ -1,14 +1,39 @@
 """The ray-casting camera: intrinsics, exact depth of known geometry, NaN outside near/far, ground-truth mask."""
 import numpy as np
-import open3d as o3d
 import pytest
 import trimesh
 
+from sim_bridge.open3d_import import o3d
 from avplug_nodes.core.sphere import View, look_at_pose
 from sim_bridge.camera import DEFAULT_INTRINSICS, RaycastCamera
 from sim_bridge.scene import SceneConfig
 from sim_bridge.world import SimWorld
 from sim_fixtures import write_box_stl, write_scene_file
+
+
+def test_sim_open3d_import_skips_the_plotly_viewer_and_keeps_ray_casting():
+    """sim_bridge.open3d_import: in a fresh process, open3d imports without dash / plotly (its web viewer, ~0.6 s of
+    every simulator process's start-up), its ray caster works, and the skipped viewer raises naming the module."""
+    import subprocess
+    import sys
+
+    code = ('import sys\n'
+            'from sim_bridge.open3d_import import o3d\n'
+            'assert "dash" not in sys.modules and "plotly" not in sys.modules, sorted(sys.modules)\n'
+            'scene = o3d.t.geometry.RaycastingScene()\n'
+            'box = o3d.t.geometry.TriangleMesh.from_legacy(o3d.geometry.TriangleMesh.create_box())\n'
+            'scene.add_triangles(box)\n'
+            'rays = o3d.core.Tensor([[0.5, 0.5, 5.0, 0.0, 0.0, -1.0]], dtype=o3d.core.Dtype.Float32)\n'
+            'print(float(scene.cast_rays(rays)["t_hit"].numpy()[0]))\n'
+            'try:\n'
+            '    o3d.visualization.draw_plotly([])\n'
+            'except RuntimeError as exc:\n'
+            '    print(exc)\n')
+    proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    hit, message = proc.stdout.strip().splitlines()[-2:]
+    assert float(hit) == pytest.approx(4.0)
+    assert 'sim_bridge.open3d_import' in message
 
 
 def test_sim_intrinsics_are_documented_primesense_like():

@@ -7,11 +7,11 @@ import math
 import time
 
 import numpy as np
-import open3d as o3d
 import pytest
 import trimesh
 
 from avplug_msgs_py.camera_model import CameraIntrinsics
+from sim_bridge.open3d_import import o3d
 from avplug_nodes.core.mesh_cache import CACHE_ENV_VAR, DEFAULT_CACHE_ROOT
 from avplug_nodes.core.sphere import look_at_pose
 from avplug_nodes.core.suction_grasp import DEFAULT_GRIPPER

@@ -33,7 +33,7 @@ class SyntheticScene:
     """
 
     def __init__(self):
-        import open3d as o3d
+        from sim_bridge.open3d_import import o3d
 
         self._o3d = o3d
         self._scene = o3d.t.geometry.RaycastingScene()
