@@ -31,12 +31,7 @@ def _median(values) -> Optional[float]:
 
 
 def _plan_ms(record: dict) -> list[float]:
-    import json
-
-    ms = record.get('plan_ms') or []
-    if isinstance(ms, str):  # the benchmark stores the list as a JSON string
-        ms = json.loads(ms)
-    return [float(v) for v in ms]
+    return [float(v) for v in record.get('plan_ms') or []]
 
 
 def compare(a_records: list[dict], b_records: list[dict], policy: str, max_steps: int) -> list[dict]:

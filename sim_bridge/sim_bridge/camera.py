@@ -30,10 +30,10 @@ from typing import Optional, Sequence
 
 import numba
 import numpy as np
-from sim_bridge.open3d_import import o3d
 import trimesh
 
 from avplug_msgs_py.camera_model import CameraIntrinsics
+from sim_bridge.open3d_import import o3d
 from sim_bridge.sensing import SensingModel
 
 DEFAULT_INTRINSICS = CameraIntrinsics(width=640, height=480, fx=525.0, fy=525.0, cx=319.5, cy=239.5)

@@ -89,13 +89,13 @@ from pathlib import Path
 from typing import Optional, Union
 
 import numpy as np
-from sim_bridge.open3d_import import o3d
 import trimesh
 
 from avplug_msgs_py.camera_model import CameraIntrinsics
 from avplug_nodes import shutdown
 from avplug_nodes.core.mesh_cache import cache_folder, mesh_digest, write_npz_atomic
 from avplug_nodes.core.types import SuctionGrasp
+from sim_bridge.open3d_import import o3d
 
 LOG = logging.getLogger(__name__)
 

@@ -43,7 +43,6 @@ from dataclasses import dataclass, field
 from typing import Optional
 
 import numpy as np
-from sim_bridge.open3d_import import o3d
 import pybullet as pb
 import trimesh
 
@@ -51,6 +50,7 @@ from avplug_nodes.core.mesh_cache import BoundedCache, mesh_digest
 from avplug_nodes.core.sphere import look_at_pose
 from avplug_nodes.core.suction_grasp import DEFAULT_GRIPPER, GripperModel, PointBlocks, grasp_pose_matrix
 from avplug_nodes.core.types import SuctionGrasp
+from sim_bridge.open3d_import import o3d
 from sim_bridge.scene import TIME_STEP_S, Scene, _quat_xyzw
 
 DEFAULT_STANDOFF_M = 0.25  # approach length when the planning camera is unknown

@@ -53,13 +53,13 @@ from typing import Optional, Union
 
 import numba
 import numpy as np
-from sim_bridge.open3d_import import o3d
 from scipy.special import ndtri
 
 from avplug_msgs_py.camera_model import CameraIntrinsics
 from avplug_msgs_py.sensor_spec import (CARMINE_FAR_M, CARMINE_NEAR_M, GRAZING_DROPOUT_DEG, PRIMESENSE_BASELINE_M,
                                         PRIMESENSE_PROJECTOR_SIDE, NGUYEN_AXIAL_BASE_M, NGUYEN_AXIAL_QUAD_M_PER_M2,
                                         NGUYEN_AXIAL_Z0_M)
+from sim_bridge.open3d_import import o3d
 
 SENSING_MODES = ('ideal', 'realistic')
 # SceneConfig.seed -> the scene's lighting through its own stream, numpy.random.default_rng([seed, LIGHTING_STREAM]):

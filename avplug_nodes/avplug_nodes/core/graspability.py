@@ -457,6 +457,21 @@ def graspability(occ_map, positions: np.ndarray, look_at: np.ndarray, elements: 
     return GraspabilityResult(np.clip(gain, 0.0, 1.0), a_exp, a_pot, int(len(first)))
 
 
+def _turned_six_ways(v: np.ndarray, angle_deg: float) -> np.ndarray:
+    """(..., 6, 3): the unit vectors ``v`` (..., 3) turned by ``angle_deg`` six ways, 60 deg apart around each,
+    the first towards +z (a horizontal ``v``'s tangent; a vertical one's towards +x)."""
+    up = np.array([0.0, 0.0, 1.0])
+    e1 = up - v[..., 2:3] * v
+    flat = np.linalg.norm(e1, axis=-1) < 1e-6  # v vertical: any tangent
+    e1[flat] = np.array([1.0, 0.0, 0.0]) - v[flat][:, 0:1] * v[flat]
+    e1 /= np.linalg.norm(e1, axis=-1, keepdims=True)
+    e2 = np.cross(v, e1)
+    t = np.radians(angle_deg)
+    az = np.radians(np.arange(6) * 60.0)
+    return (np.cos(t) * v[..., None, :] + np.sin(t) * (np.cos(az)[:, None] * e1[..., None, :]
+                                                       + np.sin(az)[:, None] * e2[..., None, :]))
+
+
 def grasp_view_candidates(sphere, elements: SurfaceElements, num_anchors: int, tilt_deg: float,
                           plane_z_m: float = 0.0, off_axis_deg: float = 0.0
                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -480,29 +495,11 @@ def grasp_view_candidates(sphere, elements: SurfaceElements, num_anchors: int, t
         dmin = np.minimum(dmin, np.linalg.norm(X - X[nxt], axis=1))
     A = np.asarray(anchors, dtype=np.int64)
     x, n = X[A], Nrm[A]
-    up = np.array([0.0, 0.0, 1.0])
-    e1 = up[None, :] - n[:, 2:3] * n
-    flat = np.linalg.norm(e1, axis=1) < 1e-6  # a horizontal face: any tangent
-    e1[flat] = np.array([1.0, 0.0, 0.0]) - n[flat, 0:1] * n[flat]
-    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-    e2 = np.cross(n, e1)
-    t = np.radians(tilt_deg)
-    az = np.radians(np.arange(6) * 60.0)
-    tilted = (np.cos(t) * n[:, None, :] + np.sin(t) * (np.cos(az)[None, :, None] * e1[:, None, :]
-                                                        + np.sin(az)[None, :, None] * e2[:, None, :]))
-    U = np.concatenate([n[:, None, :], tilted], axis=1)  # K x 7 x 3: from the anchor towards the camera
+    U = np.concatenate([n[:, None, :], _turned_six_ways(n, tilt_deg)], axis=1)  # K x 7 x 3: anchor -> camera
     # W: where the camera sits, seen from the anchor; the axis is -U either way
     W = U[:, :, None, :]
     if off_axis_deg > 0.0:
-        f1 = up[None, None, :] - U[..., 2:3] * U
-        flat_u = np.linalg.norm(f1, axis=2) < 1e-6
-        f1[flat_u] = np.array([1.0, 0.0, 0.0]) - U[flat_u][:, 0:1] * U[flat_u]
-        f1 /= np.linalg.norm(f1, axis=2, keepdims=True)
-        f2 = np.cross(U, f1)
-        b_ = np.radians(off_axis_deg)
-        off = (np.cos(b_) * U[:, :, None, :] + np.sin(b_) * (np.cos(az)[None, None, :, None] * f1[:, :, None, :]
-                                                            + np.sin(az)[None, None, :, None] * f2[:, :, None, :]))
-        W = np.concatenate([W, off], axis=2)  # K x 7 x 7 x 3
+        W = np.concatenate([W, _turned_six_ways(U, off_axis_deg)], axis=2)  # K x 7 x 7 x 3
     xx = np.broadcast_to(x[:, None, None, :], W.shape)
     Ub = np.broadcast_to(U[:, :, None, :], W.shape)
     b = (xx * W).sum(axis=3)

@@ -100,8 +100,8 @@ One ``plan`` call, on the occupancy map M of the current episode (states -1 unkn
    approach within psi of the optical axis, not the contact on it: under the counter's wall cabinet the views on a
    horizontal normal's line lie below V or in the cabinet, while a camera 20 deg around it, looking parallel, can
    see the contact from the front (``avplug-bench solvable --aims any`` found such views solving counter scenes no
-   view on the line solves). The revisit and refused-view rules apply to them as to all. Fully occluded (no target points): G is never computed
-   and the plan is exactly steps 1-7's; with the gain off (the seed's AVPLUG), likewise for every case
+   view on the line solves). The revisit and refused-view rules apply to them as to all. Fully occluded (no target
+   points): G is never computed and the plan is exactly steps 1-7's; with the gain off (the seed's AVPLUG), likewise for every case
    (``test/planner/test_planner_graspability_gain.py`` holds plans recorded before the gain existed). On by default
    since it won on the four targets (README "Four targets and the graspability gain": fewer steps in 22 of 24
    configurations, less travel in 20, the same extraction).
