@@ -333,6 +333,35 @@ def test_perception_grasp_blocked_sweep_equals_every_point_tested():
     assert agree == 300 and 30 < touched < 270  # both answers occur
 
 
+
+def test_perception_grasp_approaches_touch_equals_one_sweep_per_contact():
+    """``approaches_touch`` (K approaches in one kernel call, the view planner's tool test) answers, approach by
+    approach, what ``sweep_first_touch`` answers for the tool at the contact moving back along its axis, with the
+    same exclusion ball about each contact and the same shrink."""
+    from avplug_nodes.core.suction_grasp import DEFAULT_GRIPPER, PointBlocks
+
+    rng = np.random.default_rng(7)
+    g = DEFAULT_GRIPPER
+    touched = total = 0
+    for trial in range(40):
+        blocks = PointBlocks.build(rng.uniform(-0.25, 0.25, (rng.integers(1, 300), 3)), block_m=0.03)
+        k = int(rng.integers(1, 12))
+        contacts = rng.uniform(-0.1, 0.1, (k, 3))
+        Rs = np.stack([look_at_pose(c - 0.3 * rng.normal(size=3), c)[:3, :3] for c in contacts])
+        lengths = rng.uniform(-0.05, 0.4, k)  # a negative length tests the tool at the contact only
+        radius, grow = float(rng.uniform(0.0, 0.03)), float(rng.choice([0.0, -0.01, 0.005]))
+        got = g.approaches_touch(blocks, contacts, Rs, lengths, radius, grow)
+        for j in range(k):
+            T = np.eye(4)
+            T[:3, :3], T[:3, 3] = Rs[j], contacts[j]
+            want = g.sweep_first_touch(blocks, T, (0.0, 0.0, -1.0), max(lengths[j], 0.0), contacts[j], radius,
+                                       grow) >= 0
+            assert got[j] == want, (trial, j)
+            touched += want
+            total += 1
+    assert 0.1 * total < touched < 0.9 * total  # both answers occur
+    assert g.approaches_touch(blocks, np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0)).shape == (0,)
+
 def _noisy(frame: RGBDFrame, sigma_m: float, seed: int = 1) -> RGBDFrame:
     """The frame with white axial depth noise (a structured-light sensor's per-pixel noise, ~1.2-1.5 mm at
     0.4-0.7 m: Nguyen et al. 2012; sim_bridge.sensing models it)."""

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from avplug_nodes.core import graspability as gg
-from avplug_nodes.core.sphere import SCENE_SPHERES, View, VisitedViews
+from avplug_nodes.core.sphere import SCENE_SPHERES, View, VisitedViews, look_at_pose
 from avplug_nodes.core.suction_grasp import SuctionGraspParams
 from avplug_nodes.core.view_planner import AvplugParams, AvplugPlanner
 from graspability_scenarios import (BOX_EXTENTS, FIXTURE, SCENARIOS, STATUS_CODES, box_mesh, lying_box_pose,
@@ -453,12 +453,15 @@ def test_planner_graspability_parameters_are_declared_with_ranges():
     meta = field_metadata(AvplugParams)
     for name in ('graspability_gain', 'graspability_weight', 'graspability_unknown_prior',
                  'graspability_model_weight', 'graspability_reference_cups', 'graspability_elements',
-                 'num_grasp_views', 'grasp_view_tilt_deg', 'grasp_view_off_axis_deg', 'max_graspability_rays'):
+                 'num_grasp_views', 'grasp_view_tilt_deg', 'grasp_view_off_axis_deg', 'max_graspability_rays',
+                 'graspability_tool_check', 'tool_check_max_views', 'tool_check_max_pairs'):
         assert meta[name]['description']
     with pytest.raises(ParamError, match='graspability_unknown_prior'):
         AvplugParams(graspability_unknown_prior=1.5)
     with pytest.raises(ParamError, match='grasp_view_off_axis_deg'):
         AvplugParams(grasp_view_off_axis_deg=-5.0)
+    with pytest.raises(ParamError, match='tool_check_max_views'):
+        AvplugParams(tool_check_max_views=0)
     assert set(SCENARIOS) >= {'bulb_partial', 'bulb_full', 'box_partial'}
 
 
@@ -493,3 +496,66 @@ def test_off_axis_grasp_views_keep_the_axis_and_put_the_anchor_off_the_image_cen
             off_angles.append(off)
     np.testing.assert_allclose(off_angles, 18.0, atol=1e-6)
     assert len(off_angles) == len(P) - len(on_line[0])
+
+
+# ---------------------------------------------------------------------------- the tool test (graspability_tool_check)
+def test_planner_graspability_tool_check_drops_pairs_whose_approach_sweep_meets_an_occupied_voxel(gain_planner):
+    """``tool_checked_gain``: a plate 0.14 m above a top-face element, with an opening over it that leaves the line of
+    sight free. From straight above the camera's +x is the world's +y, so the camera body (100 x 30 mm, shrunk by
+    the map margin and half a voxel to 80 x 10 mm) lies along y: plate voxels 20 mm off the axis along y block the
+    approach; along x they clear it, and 40 mm off along y too. The untested G is the same in all three maps."""
+    planner = gain_planner
+    x = np.array([0.0, 0.0, 0.06])
+    el = one_element(x)
+    top = view_through(x, [0.0, 0.0, 1.0])
+    assert top.p[2] > 0.5
+    np.testing.assert_allclose(look_at_pose(top.p, top.c)[:3, 0], [0.0, 1.0, 0.0], atol=1e-9)
+    a_ref = planner.reference_area_m2()
+    full = 1e-4 / a_ref
+
+    def plate_with_opening(half_x, half_y):
+        g = GridBuilder(fill=0, z_top=0.5).plane(1).box((-0.25, 0.25), (-0.25, 0.25), (0.20, 0.20), 1)
+        return g.box((-half_x, half_x), (-half_y, half_y), (0.20, 0.20), 0).build()
+
+    cases = {'narrow along y': (plate_with_opening(0.06, 0.01), True),  # centres at y = +-0.02: in the body
+             'narrow along x': (plate_with_opening(0.01, 0.06), False),  # centres at x = +-0.02: beside the body
+             'wide': (plate_with_opening(0.04, 0.04), False)}  # centres 50 mm off: beside it either way
+    for name, (occ, want_blocked) in cases.items():
+        res = graspability_of(planner, occ, [top], el)
+        assert res.gain[0] == pytest.approx(full), name  # the line of sight is free in every map
+        tool = gg.ToolSweeps.build(occ, el, planner.grasp_params, 0.6)
+        assert len(tool.blocks.points) > 1000  # the plate and the worksurface
+        assert tool.blocked(top.p, top.c, el.points, el.normals).tolist() == [want_blocked], name
+        g = gg.tool_checked_gain(res, 0, top.p, top.c, el, tool, a_ref, 64)
+        assert g == (0.0 if want_blocked else pytest.approx(full)), name
+    # the approach starts at the view: the tool's back end is then 0.23 m behind the camera's front (flange and
+    # camera body behind it, the lip ahead of it); a plate there blocks, one beyond it does not
+    for plate_z, want_blocked in ((0.72, True), (0.78, False)):
+        occ = GridBuilder(fill=0, z_top=0.8).plane(1).box((-0.25, 0.25), (-0.25, 0.25), (plate_z, plate_z), 1).build()
+        tool = gg.ToolSweeps.build(occ, el, planner.grasp_params, 0.8)
+        assert tool.blocked(top.p, top.c, el.points, el.normals)[0] == want_blocked, plate_z
+
+
+def test_planner_graspability_tool_check_off_is_the_default_and_on_tests_the_chosen_view(mesh):
+    """Off by default (the plans recorded before it are reproduced: ``..._reproduces_the_plans_recorded_...``);
+    on, the chosen view is one whose pairs were tool-tested, its G the tested G, and every view ranked below it
+    scores no more (G only falls when tested)."""
+    assert AvplugParams().graspability_tool_check is False
+    T, start, occ, pts, _, _ = _planner_at_a_lying_box(mesh)
+    # a wall beside the box's +x long side, as tall as a neighbouring bottle: approaches to that side meet it
+    g = GridBuilder(fill=0).plane(1)
+    solid_box_voxels(g, T)
+    occ = g.box((0.10, 0.11), (-0.15, 0.15), (0.0, 0.25), 1).build()
+    pl = AvplugPlanner(TABLETOP, mesh, AvplugParams(graspability_gain=True, graspability_tool_check=True))
+    pl.reset(start)
+    plan = pl.plan(occ, pts, start, np.random.default_rng(0))
+    assert plan.status == 'ok' and plan.info['tool_checked_views'] >= 1
+    best = plan.best
+    res, elements = pl._gain_state
+    i = next(k for k, (p, c) in enumerate(zip(plan.info['candidate_positions'], plan.info['candidate_look_at']))
+             if np.allclose(p, best.p) and np.allclose(c, best.c))
+    tool = gg.ToolSweeps.build(occ, elements, pl.grasp_params, TABLETOP.radius_m + pl.grasp_params.gripper.length_m)
+    want = gg.tool_checked_gain(res, i, best.p, best.c, elements, tool, pl.reference_area_m2(),
+                                pl.params.tool_check_max_pairs)
+    assert plan.info['chosen_graspability'] == pytest.approx(want) and want > 0.5
+    assert np.all(np.diff(plan.scores) <= 1e-12)

@@ -38,6 +38,9 @@ view_planner:
     grasp_view_tilt_deg: 10.0         # tilt of 6 of those directions from the normal (below psi = 15 deg)
     grasp_view_off_axis_deg: 0.0      # cameras this far around each grasp view's axis line, looking parallel (0: none)
     max_graspability_rays: 20000      # (view, element) pairs cast for G per plan
+    graspability_tool_check: false    # test the gripper's approach sweep of the best views against occupied voxels
+    tool_check_max_views: 24          # views tool-tested per plan, best first, at most
+    tool_check_max_pairs: 64          # (view, element) pairs tool-tested per view, at most
 
 arm_executive:
   ros__parameters:

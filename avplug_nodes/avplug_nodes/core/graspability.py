@@ -35,6 +35,11 @@ Per (view, element) pair (``graspability``), element j counts for view v when
    contact), f = ``unknown_prior`` (the probability that unknown space there is free; farther unknown voxels, e.g.
    never-seen air near V, do not count); else f = 1.
 
+With the view planner's ``graspability_tool_check`` (off by default), the best-ranked views' pairs also get the
+grasp planner's tool test (``ToolSweeps``, ``tool_checked_gain``): the gripper swept along the approach the grasp
+planner would take to the element (its normal's line, from the camera's depth of it) against the map's occupied
+voxels; a pair whose sweep meets one counts as blocked.
+
 G(v) = A_exp / max(A_pot, A_ref) in [0, 1], with A_exp = sum_j a_j w_j f_vj (the expected graspable area) and A_pot
 = sum_j a_j over the counted, unblocked pairs. A_ref = min(A*, n x pi r^2), n the planner's
 ``graspability_reference_cups`` (3), A* the model's largest graspable area from one approach direction
@@ -67,9 +72,10 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from avplug_nodes.core.mesh_cache import BoundedCache, mesh_digest
-from avplug_nodes.core.occupancy_map import cell_keys
+from avplug_nodes.core.occupancy_map import OCCUPIED, cell_keys
 from avplug_nodes.core.stable_poses import stable_poses
-from avplug_nodes.core.suction_grasp import SuctionGraspParams
+from avplug_nodes.core.sphere import look_at_pose
+from avplug_nodes.core.suction_grasp import PointBlocks, SuctionGraspParams
 from avplug_nodes.core.target_registration import (RegistrationParams, TargetRegistrar, TargetRegistration,
                                                    _sample_surface, registrar_for)
 
@@ -128,14 +134,28 @@ class SurfaceElements:
 
 
 @dataclass(frozen=True)
+class GraspabilityPairs:
+    """The (view, element) pairs ``graspability`` counted: view (K,) and element (K,) indices, expected_m2 (K,) =
+    each pair's share of A_exp (a w f, times the pair's subsampling weight), potential_m2 (K,) = its share of A_pot
+    (a, 0 where an occupied voxel blocks its line of sight)."""
+
+    view: np.ndarray
+    element: np.ndarray
+    expected_m2: np.ndarray
+    potential_m2: np.ndarray
+
+
+@dataclass(frozen=True)
 class GraspabilityResult:
     """Per view: gain (N,) = G in [0, 1]; expected_area_m2 (N,) = A_exp; potential_area_m2 (N,) = A_pot;
-    num_rays: the raycast's size (distinct camera position x element pairs)."""
+    num_rays: the raycast's size (distinct camera position x element pairs); pairs: the counted pairs (None when
+    there are none), for ``tool_checked_gain``."""
 
     gain: np.ndarray
     expected_area_m2: np.ndarray
     potential_area_m2: np.ndarray
     num_rays: int
+    pairs: Optional[GraspabilityPairs] = None
 
 
 def ring_quality(rms_m: np.ndarray, planarity_scale_m: float) -> np.ndarray:
@@ -451,10 +471,89 @@ def graspability(occ_map, positions: np.ndarray, look_at: np.ndarray, elements: 
     hit, unknown_near = hit[inv.reshape(-1)], unknown_near[inv.reshape(-1)]
     f = np.where(hit, 0.0, np.where(unknown_near, float(unknown_prior), 1.0))
     a = elements.area_m2[ie] * weight
-    a_exp = np.bincount(iv, weights=a * elements.confidence[ie] * f, minlength=n_views)
-    a_pot = np.bincount(iv, weights=a * ~hit, minlength=n_views)
+    expected, potential = a * elements.confidence[ie] * f, a * ~hit
+    a_exp = np.bincount(iv, weights=expected, minlength=n_views)
+    a_pot = np.bincount(iv, weights=potential, minlength=n_views)
     gain = a_exp / np.maximum(a_pot, max(float(reference_area_m2), 1e-12))
-    return GraspabilityResult(np.clip(gain, 0.0, 1.0), a_exp, a_pot, int(len(first)))
+    return GraspabilityResult(np.clip(gain, 0.0, 1.0), a_exp, a_pot, int(len(first)),
+                              GraspabilityPairs(iv, ie, expected, potential))
+
+
+@dataclass(frozen=True)
+class ToolSweeps:
+    """The tool test of G (the view planner's ``graspability_tool_check``): the grasp planner's approach sweep
+    (``suction_grasp.MapSweeps``, its 'approach_blocked_occupied' test) of each counted (view, element) pair,
+    against the map's occupied voxels (world frame, metres).
+
+    The grasp planner approaches a contact along its ring plane's normal, which lies within psi of the optical
+    axis, with the tool axis on that line and the tool's +x the camera's +x made perpendicular to it, swept from
+    the camera's depth of the contact, less the lip's lead over the camera, to the contact. For element j seen
+    from view v that is: tool axis z = -n_j, x = v's image x made perpendicular, swept back along -z by
+    (x_j - p_v) . z - ``lip_ahead_of_camera_m``. An occupied voxel blocks when its centre lies in the gripper
+    shrunk by ``map_margin_m`` + half a voxel edge and farther than the contact patch radius + half a voxel
+    diagonal from the contact, as in the grasp planner's test of the voxels its current cloud checks. Why: the
+    line of sight alone let G promise grasps whose 63 mm flange or 100 mm camera body then met a neighbour beside
+    the target (README, issue 14: 99 % of the mug's blocked counter grasps). Unknown voxels keep the line-of-sight
+    prior (``graspability``); the lift and the workcell are not tested."""
+
+    blocks: PointBlocks
+    gripper: object  # suction_grasp.GripperModel
+    grow_m: float
+    exclude_radius_m: float
+
+    @staticmethod
+    def build(occ_map, elements: SurfaceElements, grasp: SuctionGraspParams, reach_m: float) -> 'ToolSweeps':
+        """The occupied voxels within ``reach_m`` (horizontally and above) of the elements' bounding box."""
+        res = float(occ_map.resolution_m)
+        corner = np.asarray(occ_map.origin_m, dtype=np.float64)
+        states = occ_map.to_states()
+        lo = elements.points.min(axis=0) - reach_m
+        hi = elements.points.max(axis=0) + reach_m
+        i0 = np.clip(np.floor((lo - corner) / res).astype(int), 0, states.shape)
+        i1 = np.clip(np.ceil((hi - corner) / res).astype(int), 0, states.shape)
+        idx = np.argwhere(states[i0[0]:i1[0], i0[1]:i1[1], i0[2]:i1[2]] == OCCUPIED)
+        # 4-voxel blocks: the table's voxels alone are thousands, and most of them are culled with their block
+        blocks = PointBlocks.from_voxel_indices(idx, corner + i0 * res, res, block_voxels=4)
+        return ToolSweeps(blocks, grasp.gripper, -(float(grasp.map_margin_m) + 0.5 * res),
+                          float(grasp.contact_patch_radius_m) + 0.5 * np.sqrt(3.0) * res)
+
+    def blocked(self, position: np.ndarray, look_at: np.ndarray, contacts: np.ndarray,
+                normals: np.ndarray) -> np.ndarray:
+        """(K,) bool: the approach to each contact (K, 3) with outward normal (K, 3) from the view (p, c) touches an
+        occupied voxel."""
+        x_cam = look_at_pose(position, look_at)[:3, 0]
+        zt = -np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+        xt = x_cam[None, :] - (zt @ x_cam)[:, None] * zt
+        xt /= np.maximum(np.linalg.norm(xt, axis=1, keepdims=True), 1e-12)
+        Rs = np.stack([xt, np.cross(zt, xt), zt], axis=2)
+        lengths = ((contacts - np.asarray(position, dtype=np.float64)) * zt).sum(axis=1) \
+            - self.gripper.lip_ahead_of_camera_m
+        return self.gripper.approaches_touch(self.blocks, contacts, Rs, lengths, self.exclude_radius_m, self.grow_m)
+
+
+def tool_checked_gain(result: GraspabilityResult, view: int, position: np.ndarray, look_at: np.ndarray,
+                      elements: SurfaceElements, tool: ToolSweeps, reference_area_m2: float,
+                      max_pairs: int) -> float:
+    """G of one view with its pairs' tool sweeps tested (``ToolSweeps``): a pair whose approach touches an
+    occupied voxel drops out of A_exp and A_pot, as one whose line of sight is blocked does. At most
+    ``max_pairs`` of the view's pairs are tested (an even stride over them, each standing for its share)."""
+    pairs = result.pairs
+    if pairs is None:
+        return float(result.gain[view])
+    sel = np.flatnonzero((pairs.view == view) & (pairs.potential_m2 > 0.0))
+    if len(sel) == 0:
+        return float(result.gain[view])
+    if len(sel) > max_pairs:
+        sel = sel[np.linspace(0, len(sel) - 1, int(max_pairs)).astype(np.int64)]
+    ie = pairs.element[sel]
+    blocked = tool.blocked(position, look_at, elements.points[ie], elements.normals[ie])
+    if not blocked.any():
+        return float(result.gain[view])
+    # the tested pairs stand for all of the view's pairs: their blocked share of each area is removed
+    exp_t, pot_t = pairs.expected_m2[sel], pairs.potential_m2[sel]
+    a_exp = result.expected_area_m2[view] * (1.0 - exp_t[blocked].sum() / max(exp_t.sum(), 1e-18))
+    a_pot = result.potential_area_m2[view] * (1.0 - pot_t[blocked].sum() / pot_t.sum())
+    return float(np.clip(a_exp / max(a_pot, float(reference_area_m2), 1e-12), 0.0, 1.0))
 
 
 def _turned_six_ways(v: np.ndarray, angle_deg: float) -> np.ndarray:

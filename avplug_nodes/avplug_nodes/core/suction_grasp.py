@@ -188,6 +188,29 @@ class GripperModel:
                                              np.ascontiguousarray(shapes), np.ascontiguousarray(inflated), centre,
                                              r2, np.ascontiguousarray(keep_n), keep_d))
 
+    def approaches_touch(self, blocks: 'PointBlocks', contacts_world: np.ndarray, Rs_world: np.ndarray,
+                         lengths_m: np.ndarray, exclude_radius_m: float = 0.0, grow_m: float = 0.0) -> np.ndarray:
+        """(K,) bool: ``sweep_touches`` of K approaches at once: the gripper at contact k (world, metres; tool axes
+        ``Rs_world[k]``, columns x, y, z) moved back along its axis by ``lengths_m[k]`` (the approach swept from
+        that far behind the contact to it) touches a point of ``blocks`` farther than ``exclude_radius_m`` from the
+        contact; ``grow_m`` as in ``sweep_first_touch``. One kernel call for all K (the view planner's graspability
+        gain tests a view's contacts together)."""
+        c = np.ascontiguousarray(np.asarray(contacts_world, dtype=np.float64).reshape(-1, 3))
+        if len(c) == 0 or len(blocks.points) == 0:
+            return np.zeros(len(c), dtype=bool)
+        shapes = _grown_shapes(self, grow_m)
+        inflated = shapes.copy()
+        r = float(blocks.radius_m)
+        inflated[:, 0] -= r
+        inflated[:, 1] += r
+        inflated[:, 3] += r
+        inflated[:, 4] += r
+        return _approaches_touch(blocks.points, blocks.starts, blocks.centres, c,
+                                 np.ascontiguousarray(np.asarray(Rs_world, dtype=np.float64).reshape(-1, 3, 3)),
+                                 np.ascontiguousarray(np.asarray(lengths_m, dtype=np.float64).reshape(-1)),
+                                 np.ascontiguousarray(shapes), np.ascontiguousarray(inflated),
+                                 float(exclude_radius_m) ** 2)
+
 
 @dataclass(frozen=True)
 class PointBlocks:
@@ -535,6 +558,21 @@ def _any_block_point_in_sweep(points: np.ndarray, starts: np.ndarray, centres: n
             if _interval_hit(q0, q1, q2, w0, w1, w2, length, shapes):
                 return i
     return -1
+
+
+@numba.njit(cache=True)
+def _approaches_touch(points: np.ndarray, starts: np.ndarray, centres: np.ndarray, contacts: np.ndarray,
+                      Rs: np.ndarray, lengths: np.ndarray, shapes: np.ndarray, inflated: np.ndarray,
+                      exclude_r2: float) -> np.ndarray:
+    """(K,) bool ``_any_block_point_in_sweep`` of the approach of each contact k: the tool at contacts[k] with axes
+    Rs[k] moved back along its axis (w = (0, 0, -1)) by lengths[k], points within the exclusion ball skipped."""
+    out = np.zeros(contacts.shape[0], dtype=np.bool_)
+    keep_n = np.zeros(3)
+    for k in range(contacts.shape[0]):
+        out[k] = _any_block_point_in_sweep(points, starts, centres, contacts[k], Rs[k], 0.0, 0.0, -1.0,
+                                           max(lengths[k], 0.0), shapes, inflated, contacts[k], exclude_r2,
+                                           keep_n, -1.0) >= 0
+    return out
 
 
 @numba.njit(cache=True)

@@ -100,7 +100,12 @@ One ``plan`` call, on the occupancy map M of the current episode (states -1 unkn
    approach within psi of the optical axis, not the contact on it: under the counter's wall cabinet the views on a
    horizontal normal's line lie below V or in the cabinet, while a camera 20 deg around it, looking parallel, can
    see the contact from the front (``avplug-bench solvable --aims any`` found such views solving counter scenes no
-   view on the line solves). The revisit and refused-view rules apply to them as to all. Fully occluded (no target
+   view on the line solves). The revisit and refused-view rules apply to them as to all. With
+   ``graspability_tool_check`` (off by default) the line of sight is not the only test: the best-ranked view's
+   pairs also get the grasp planner's approach sweep of the whole gripper (cup, shaft, camera body, flange) against
+   the map's occupied voxels (``graspability.ToolSweeps``), and a pair it blocks drops out of G. Tested G is at
+   most untested G, so this runs lazily: the best view is tested and re-scored until the best is a tested one
+   (at most ``tool_check_max_views`` per plan, ``tool_check_max_pairs`` pairs each). Fully occluded (no target
    points): G is never computed and the plan is exactly steps 1-7's; with the gain off (the seed's AVPLUG), likewise for every case
    (``test/planner/test_planner_graspability_gain.py`` holds plans recorded before the gain existed). On by default
    since it won on the four targets (README "Four targets and the graspability gain": fewer steps in 22 of 24
@@ -198,6 +203,12 @@ class AvplugParams:
                                                 "step 8; 0: none)", low=0.0, high=60.0)
     max_graspability_rays: int = param(20000, '(view, element) pairs cast for G per plan; an even subset when more '
                                               '(step 8)', low=1)
+    graspability_tool_check: bool = param(False, "test the gripper's approach sweep of the best views' pairs against "
+                                                 "the map's occupied voxels, best view first, until the best is "
+                                                 "tested (step 8; off: the line of sight only)")
+    tool_check_max_views: int = param(24, 'views whose pairs are tool-tested per plan, at most (step 8)', low=1)
+    tool_check_max_pairs: int = param(64, "a view's pairs tool-tested, at most: an even subset when more (step 8)",
+                                      low=1)
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -295,6 +306,7 @@ class AvplugPlanner:
         self._refused = VisitedViews(max(params.min_revisit_angle_deg, REFUSED_VIEW_ANGLE_DEG))  # whole episode
         self._target_seen = VisitedViews(params.min_revisit_angle_deg)  # whole episode (keep_target_seen_visits)
         self._answered_zero_gain = False  # the last plan asked for a recovery (the map has been reset since)
+        self._gain_state = None  # step 8: (GraspabilityResult, SurfaceElements) of the plan in progress
         self.grasp_model: Optional[grasp_gain.GraspabilityModel] = None
         if params.graspability_gain:  # step 8: the mesh's graspable surface (cached per mesh) and its registrar
             self.grasp_model = grasp_gain.graspability_model(target_mesh, params.graspability_elements, grasp_params)
@@ -663,7 +675,38 @@ class AvplugPlanner:
         is_grasp = np.concatenate([is_grasp, np.ones(ng, dtype=bool)])
         res = self.graspability(occ_map, sl, P, C, elements)
         info['graspability_rays'] = res.num_rays
-        return res.gain, P, C, gains, is_target, is_grasp
+        self._gain_state = (res, elements)
+        return res.gain.copy(), P, C, gains, is_target, is_grasp
+
+    def _tool_checked(self, occ_map, useful: np.ndarray, G: np.ndarray, scores: np.ndarray, gains: np.ndarray,
+                      P: np.ndarray, C: np.ndarray, info: dict) -> None:
+        """Step 8's tool test (``graspability_tool_check``), lazily: G with the tool's approach sweeps tested
+        (``graspability.tool_checked_gain``) is at most the untested G, so the best-ranked useful view is tested
+        and re-scored until the best one is a tested view (or ``tool_check_max_views`` were tested). G and
+        scores change in place."""
+        p = self.params
+        res, elements = self._gain_state
+        a_ref = self.reference_area_m2()
+        tested = np.zeros(len(P), dtype=bool)
+        tool = None
+        n_tested = n_lowered = 0
+        while n_tested < p.tool_check_max_views:
+            best = useful[np.lexsort((-gains[useful], -G[useful], -scores[useful]))[0]]
+            if tested[best] or G[best] <= 0.0:
+                break
+            if tool is None:  # one reach for every view: the farthest camera is on V
+                tool = grasp_gain.ToolSweeps.build(occ_map, elements, self.grasp_params,
+                                                   self.sphere.radius_m + self.grasp_params.gripper.length_m)
+            g = grasp_gain.tool_checked_gain(res, int(best), P[best], C[best], elements, tool, a_ref,
+                                             p.tool_check_max_pairs)
+            tested[best] = True
+            n_tested += 1
+            if g < G[best]:
+                n_lowered += 1
+                scores[best] += float(p.alpha) * p.graspability_weight * (g - G[best])
+                G[best] = g
+        info['tool_checked_views'] = n_tested
+        info['tool_blocked_views'] = n_lowered
 
     # ------------------------------------------------------------------------------------------------------ plan
     def plan(self, occ_map, target_points_world: np.ndarray, current_view: Optional[View],
@@ -700,6 +743,7 @@ class AvplugPlanner:
             is_target = np.concatenate([is_target, np.ones(len(Pt), dtype=bool)])
             t['target_views'] = time.perf_counter()
         G = np.zeros(len(P))
+        self._gain_state = None
         if p.graspability_gain:  # step 8
             G, P, C, gains, is_target, is_grasp = self._graspability_step(occ_map, sl, target_points_world,
                                                                           current_view, tpts, P, C, gains,
@@ -726,6 +770,8 @@ class AvplugPlanner:
             fresh = ~self.visited_mask(P, C)
             useful, info['target_views_zero_gain'] = self._useful(fresh, gains, G, is_target)
             info['target_seen_released'] = True
+        if p.graspability_gain and p.graspability_tool_check and len(useful) and self._gain_state is not None:
+            self._tool_checked(occ_map, useful, G, scores, gains, P, C, info)
         if p.graspability_gain:
             order = useful[np.lexsort((-gains[useful], -G[useful], -scores[useful]))][: p.max_ranked_views]
             info['candidate_graspability'] = G
