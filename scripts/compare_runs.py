@@ -7,8 +7,10 @@ Per configuration: paired rollouts (the same index in both; a pair whose seeds d
 comparable), median steps of each (over the rollouts that found a grasp) and the paired one-sided Wilcoxon p-values
 that B takes fewer steps and that B takes more (a rollout without a grasp counted at ``--max-steps`` + 1), executed
 extraction of each and the rollouts only one of them extracted, median travel of each, and the median plan time of
-each (over all plans; runs under different load are not a timing comparison). The table is printed and, with
-``--out``, written.
+each (over all plans; runs under different load are not a timing comparison). Below it, one line per target pooling
+its configurations: the pairs whose records are the same (steps, extraction, travel), how many B takes fewer and
+more steps in, the paired one-sided Wilcoxon p over all of them, the extractions, and over the pairs both extracted
+the mean steps and the median travel of each. The table is printed and, with ``--out``, written.
 
 Usage: .venv/bin/python scripts/compare_runs.py A_DIR B_DIR [--policy avplug] [--label-a base] [--label-b variant]
        [--max-steps 212] [--out T.md]
@@ -34,9 +36,10 @@ def _plan_ms(record: dict) -> list[float]:
     return [float(v) for v in record.get('plan_ms') or []]
 
 
-def compare(a_records: list[dict], b_records: list[dict], policy: str, max_steps: int) -> list[dict]:
-    """One dict per configuration of the pairs (module docstring). Raises ValueError when a pair's seeds differ."""
-    from sim_bridge.bench.report_table import config_rank, target_of, wilcoxon_less
+def paired_configs(a_records: list[dict], b_records: list[dict], policy: str) -> dict:
+    """(target, scene, tier) -> the (A record, B record) pairs of the policy's rollouts in both runs, by index.
+    Raises ValueError when a pair's seeds differ."""
+    from sim_bridge.bench.report_table import target_of
 
     def by_key(records):
         return {(target_of(r), r['scene'], int(r['tier']), int(r.get('index', 0))): r
@@ -50,12 +53,25 @@ def compare(a_records: list[dict], b_records: list[dict], policy: str, max_steps
             raise ValueError(f'{key[0]} {key[1]} tier {key[2]} #{key[3]}: seed {ra["seed"]} in A, {rb["seed"]} in B; '
                              'the runs are not on the same scenes')
         configs.setdefault(key[:3], []).append((ra, rb))
+    return configs
+
+
+def _steps(record: dict, max_steps: int) -> float:
+    """A rollout's steps, one without a grasp counted as ``max_steps`` + 1."""
+    return float(record['steps']) if record.get('grasp_found') else float(max_steps + 1)
+
+
+def compare(a_records: list[dict], b_records: list[dict], policy: str, max_steps: int) -> list[dict]:
+    """One dict per configuration of the pairs (module docstring). Raises ValueError when a pair's seeds differ."""
+    from sim_bridge.bench.report_table import config_rank, wilcoxon_less
+
+    configs = paired_configs(a_records, b_records, policy)
     rows = []
     for cfg in sorted(configs, key=config_rank):
         pairs = configs[cfg]
 
         def steps(r):
-            return float(r['steps']) if r.get('grasp_found') else float(max_steps + 1)
+            return _steps(r, max_steps)
 
         sa, sb = [steps(ra) for ra, _ in pairs], [steps(rb) for _, rb in pairs]
         ea = [bool(ra.get('success')) for ra, _ in pairs]
@@ -72,6 +88,53 @@ def compare(a_records: list[dict], b_records: list[dict], policy: str, max_steps
                      'plan_ms_a': _median([v for ra, _ in pairs for v in _plan_ms(ra)]),
                      'plan_ms_b': _median([v for _, rb in pairs for v in _plan_ms(rb)])})
     return rows
+
+
+def pooled(a_records: list[dict], b_records: list[dict], policy: str, max_steps: int) -> list[dict]:
+    """One dict per target over all its configurations (module docstring)."""
+    from sim_bridge.bench.report_table import wilcoxon_less
+
+    by_target: dict = {}
+    for (target, _, _), pairs in paired_configs(a_records, b_records, policy).items():
+        by_target.setdefault(target, []).extend(pairs)
+
+    def outcome(r):
+        return _steps(r, max_steps), bool(r.get('success')), round(float(r.get('distance_m') or 0.0), 6)
+
+    out = []
+    for target, pairs in sorted(by_target.items()):
+        sa = np.array([_steps(ra, max_steps) for ra, _ in pairs])
+        sb = np.array([_steps(rb, max_steps) for _, rb in pairs])
+        both = [(ra, rb) for ra, rb in pairs if ra.get('success') and rb.get('success')]
+        out.append({'target': target, 'pairs': len(pairs),
+                    'same': sum(outcome(ra) == outcome(rb) for ra, rb in pairs),
+                    'b_fewer': int((sb < sa).sum()), 'b_more': int((sb > sa).sum()),
+                    'p_b_fewer': wilcoxon_less(list(sb), list(sa)),
+                    'extracted_a': sum(bool(ra.get('success')) for ra, _ in pairs),
+                    'extracted_b': sum(bool(rb.get('success')) for _, rb in pairs),
+                    'both': len(both),
+                    'mean_steps_a': float(np.mean([ra['steps'] for ra, _ in both])) if both else None,
+                    'mean_steps_b': float(np.mean([rb['steps'] for _, rb in both])) if both else None,
+                    'travel_a': _median([ra.get('distance_m') for ra, _ in both]),
+                    'travel_b': _median([rb.get('distance_m') for _, rb in both])})
+    return out
+
+
+def format_pooled(rows: list[dict], label_a: str, label_b: str) -> str:
+    from sim_bridge.bench.report_table import target_label
+
+    def f(v, digits):
+        return '—' if v is None else f'{v:.{digits}f}'
+
+    lines = []
+    for r in rows:
+        p = '—' if r['p_b_fewer'] is None else f"{r['p_b_fewer']:.2g}"
+        lines.append(f"{target_label(r['target'])}, all configurations: {r['same']} of {r['pairs']} pairs the same; "
+                     f"{label_b} fewer steps in {r['b_fewer']}, more in {r['b_more']} (p {label_b} fewer = {p}); "
+                     f"extracted {r['extracted_a']} / {r['extracted_b']}; extracted by both ({r['both']}): mean steps "
+                     f"{f(r['mean_steps_a'], 2)} / {f(r['mean_steps_b'], 2)}, median travel "
+                     f"{f(r['travel_a'], 3)} / {f(r['travel_b'], 3)} m ({label_a} / {label_b})")
+    return '\n'.join(lines) + '\n'
 
 
 def format_rows(rows: list[dict], label_a: str, label_b: str) -> str:
@@ -120,7 +183,9 @@ def main(argv=None) -> int:
         parser.error(str(exc))
     if not rows:
         parser.error(f'no {args.policy} rollout is in both runs')
-    table = format_rows(rows, args.label_a, args.label_b)
+    table = format_rows(rows, args.label_a, args.label_b) + '\n' + format_pooled(
+        pooled(a.get('rollouts') or [], b.get('rollouts') or [], args.policy, args.max_steps), args.label_a,
+        args.label_b)
     print(table, end='')
     if args.out is not None:
         args.out.write_text(table)

@@ -350,6 +350,18 @@ def test_compare_runs_script_pairs_two_runs_rollout_by_rollout(tmp_path, capsys)
                         '--out', str(tmp_path / 't.md')]) == 0
     out = capsys.readouterr().out
     assert '| steps: A / off-axis |' in out and (tmp_path / 't.md').read_text() == out
+    # pooled over the configurations: every found pair with steps to lose is fewer, none more
+    (pool,) = script.pooled(base, variant, 'avplug', 212)
+    all_b = [r if i != miss else variant[miss] for i, r in enumerate(variant)]
+    fewer = sum((b['steps'] if b['grasp_found'] else 213) < (a['steps'] if a['grasp_found'] else 213)
+                for a, b in zip(base, all_b))
+    assert (pool['pairs'], pool['b_fewer'], pool['b_more']) == (len(base), fewer, 0) and fewer > 10
+    assert (pool['extracted_a'], pool['extracted_b']) == (sum(r['success'] for r in base),
+                                                          sum(r['success'] for r in base) + 1)
+    both = [(a, b) for a, b in zip(base, variant) if a['success'] and b['success']]
+    assert pool['mean_steps_a'] - pool['mean_steps_b'] == pytest.approx(
+        np.mean([a['steps'] - b['steps'] for a, b in both]))
+    assert pool['p_b_fewer'] < 0.01 and 'all configurations' in out
     other = [{**r, 'seed': r['seed'] + 1} for r in base]
     (tmp_path / 'c').mkdir()
     (tmp_path / 'c' / 'results.json').write_text(json.dumps({'rollouts': other}))

@@ -75,7 +75,7 @@ from avplug_nodes.core.mesh_cache import BoundedCache, mesh_digest
 from avplug_nodes.core.occupancy_map import OCCUPIED, cell_keys
 from avplug_nodes.core.stable_poses import stable_poses
 from avplug_nodes.core.sphere import look_at_pose
-from avplug_nodes.core.suction_grasp import PointBlocks, SuctionGraspParams
+from avplug_nodes.core.suction_grasp import GripperModel, PointBlocks, SuctionGraspParams
 from avplug_nodes.core.target_registration import (RegistrationParams, TargetRegistrar, TargetRegistration,
                                                    _sample_surface, registrar_for)
 
@@ -497,13 +497,13 @@ class ToolSweeps:
     prior (``graspability``); the lift and the workcell are not tested."""
 
     blocks: PointBlocks
-    gripper: object  # suction_grasp.GripperModel
+    gripper: GripperModel
     grow_m: float
     exclude_radius_m: float
 
     @staticmethod
     def build(occ_map, elements: SurfaceElements, grasp: SuctionGraspParams, reach_m: float) -> 'ToolSweeps':
-        """The occupied voxels within ``reach_m`` (horizontally and above) of the elements' bounding box."""
+        """The occupied voxels within ``reach_m`` of the elements' bounding box (along every axis)."""
         res = float(occ_map.resolution_m)
         corner = np.asarray(occ_map.origin_m, dtype=np.float64)
         states = occ_map.to_states()
