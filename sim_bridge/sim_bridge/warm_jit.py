@@ -12,7 +12,8 @@ What it runs: short in-process episodes with the ideal sensor (the robot-side pl
 checks, the HSV detector, the map, the renderer) on the tabletop and on the counter (whose cabinet blocks sweeps, the
 path that tests one obstacle against the remaining candidates), and one with realistic sensing and the Fetch-like arm,
 so the kernels are compiled for the argument types the nodes and the benchmark pass them; then the map's
-multi-threaded kernels and the projector-shadow rule (an option no episode here uses). Last, every kernel of those
+multi-threaded kernels, the projector-shadow rule and the view planner's tool test (options no episode here
+uses). Last, every kernel of those
 modules must hold a compiled signature (``uncompiled_kernels``): a kernel added without a warm-up here fails the
 bootstrap instead of being compiled by each of the suite's processes that meets it first (a fresh clone's suite
 compiled five such kernels and signatures, 2026-12-18). ``python -m sim_bridge.warm_jit``; exit 0, or 1 with the
@@ -59,6 +60,17 @@ def _warm_projector_shadow_rule() -> None:
     unexplained_no_return(depth, 525.0)
 
 
+def _warm_tool_check() -> None:
+    """The view planner's ``graspability_tool_check`` (off by default): K approach sweeps in one call."""
+    import numpy as np
+
+    from avplug_nodes.core.suction_grasp import DEFAULT_GRIPPER, PointBlocks
+
+    blocks = PointBlocks.build(np.random.default_rng(0).uniform(-0.1, 0.1, (64, 3)))
+    DEFAULT_GRIPPER.approaches_touch(blocks, np.zeros((2, 3)), np.stack([np.eye(3)] * 2), np.array([0.1, 0.2]),
+                                     0.01, -0.005)
+
+
 def uncompiled_kernels(modules=KERNEL_MODULES) -> list[str]:
     """'module.function' of every numba kernel in ``modules`` with no compiled signature in this process (kernels
     marked ``inline='always'`` are compiled into their callers and never on their own)."""
@@ -88,6 +100,7 @@ def main(argv=None) -> int:
             return 1
     _warm_parallel_map_kernels()
     _warm_projector_shadow_rule()
+    _warm_tool_check()
     cold = uncompiled_kernels()
     if cold:
         print(f'warm_jit: no warm-up compiled {", ".join(cold)}: add one (sim_bridge/sim_bridge/warm_jit.py)',
