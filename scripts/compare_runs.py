@@ -70,10 +70,7 @@ def compare(a_records: list[dict], b_records: list[dict], policy: str, max_steps
     for cfg in sorted(configs, key=config_rank):
         pairs = configs[cfg]
 
-        def steps(r):
-            return _steps(r, max_steps)
-
-        sa, sb = [steps(ra) for ra, _ in pairs], [steps(rb) for _, rb in pairs]
+        sa, sb = [_steps(ra, max_steps) for ra, _ in pairs], [_steps(rb, max_steps) for _, rb in pairs]
         ea = [bool(ra.get('success')) for ra, _ in pairs]
         eb = [bool(rb.get('success')) for _, rb in pairs]
         rows.append({'target': cfg[0], 'scene': cfg[1], 'tier': cfg[2], 'pairs': len(pairs),

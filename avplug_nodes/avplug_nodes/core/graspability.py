@@ -75,7 +75,7 @@ from avplug_nodes.core.mesh_cache import BoundedCache, mesh_digest
 from avplug_nodes.core.occupancy_map import OCCUPIED, cell_keys
 from avplug_nodes.core.stable_poses import stable_poses
 from avplug_nodes.core.sphere import look_at_pose
-from avplug_nodes.core.suction_grasp import GripperModel, PointBlocks, SuctionGraspParams
+from avplug_nodes.core.suction_grasp import GripperModel, PointBlocks, SuctionGraspParams, tool_axes
 from avplug_nodes.core.target_registration import (RegistrationParams, TargetRegistrar, TargetRegistration,
                                                    _sample_surface, registrar_for)
 
@@ -521,12 +521,10 @@ class ToolSweeps:
                 normals: np.ndarray) -> np.ndarray:
         """(K,) bool: the approach to each contact (K, 3) with outward normal (K, 3) from the view (p, c) touches an
         occupied voxel."""
-        x_cam = look_at_pose(position, look_at)[:3, 0]
-        zt = -np.asarray(normals, dtype=np.float64).reshape(-1, 3)
-        xt = x_cam[None, :] - (zt @ x_cam)[:, None] * zt
-        xt /= np.maximum(np.linalg.norm(xt, axis=1, keepdims=True), 1e-12)
-        Rs = np.stack([xt, np.cross(zt, xt), zt], axis=2)
-        lengths = ((contacts - np.asarray(position, dtype=np.float64)) * zt).sum(axis=1) \
+        # the grasp planner's tool frames: z into the surface, x the camera's (normals within psi of the axis: never
+        # parallel to it)
+        Rs = tool_axes(-np.asarray(normals, dtype=np.float64).reshape(-1, 3), look_at_pose(position, look_at)[:3, 0])
+        lengths = ((contacts - np.asarray(position, dtype=np.float64)) * Rs[:, :, 2]).sum(axis=1) \
             - self.gripper.lip_ahead_of_camera_m
         return self.gripper.approaches_touch(self.blocks, contacts, Rs, lengths, self.exclude_radius_m, self.grow_m)
 

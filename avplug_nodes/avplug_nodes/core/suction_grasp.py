@@ -168,12 +168,7 @@ class GripperModel:
         T = np.asarray(T_world_tool, dtype=np.float64)
         w = np.asarray(direction_tool, dtype=np.float64).reshape(3)
         shapes = _grown_shapes(self, grow_m)
-        r = float(blocks.radius_m)
-        inflated = shapes.copy()
-        inflated[:, 0] -= r
-        inflated[:, 1] += r
-        inflated[:, 3] += r
-        inflated[:, 4] += r
+        inflated = _block_culling_shapes(shapes, blocks)
         # contiguous float64 like every other argument: a strided view (a pose's column) is another numba signature
         centre = (np.zeros(3) if exclude_centre is None
                   else np.ascontiguousarray(exclude_centre, dtype=np.float64).reshape(3))
@@ -199,17 +194,33 @@ class GripperModel:
         if len(c) == 0 or len(blocks.points) == 0:
             return np.zeros(len(c), dtype=bool)
         shapes = _grown_shapes(self, grow_m)
-        inflated = shapes.copy()
-        r = float(blocks.radius_m)
-        inflated[:, 0] -= r
-        inflated[:, 1] += r
-        inflated[:, 3] += r
-        inflated[:, 4] += r
+        inflated = _block_culling_shapes(shapes, blocks)
         return _approaches_touch(blocks.points, blocks.starts, blocks.centres, c,
                                  np.ascontiguousarray(np.asarray(Rs_world, dtype=np.float64).reshape(-1, 3, 3)),
                                  np.ascontiguousarray(np.asarray(lengths_m, dtype=np.float64).reshape(-1)),
                                  np.ascontiguousarray(shapes), np.ascontiguousarray(inflated),
                                  float(exclude_radius_m) ** 2)
+
+
+def _block_culling_shapes(shapes: np.ndarray, blocks: 'PointBlocks') -> np.ndarray:
+    """``shapes`` inflated by the blocks' bounding-ball radius (both ends, radii, half sizes): a block whose centre
+    misses this sweep has no point in the sweep of ``shapes``."""
+    r = float(blocks.radius_m)
+    inflated = shapes.copy()
+    inflated[:, 0] -= r
+    inflated[:, 1] += r
+    inflated[:, 3] += r
+    inflated[:, 4] += r
+    return inflated
+
+
+def tool_axes(approaches: np.ndarray, x_ref: np.ndarray) -> np.ndarray:
+    """(M, 3, 3) tool axes (columns x, y, z) of M approaches (any frame): z = the unit approach, x = ``x_ref`` (the
+    camera's +x in that frame) made perpendicular to it, y = z x x."""
+    zt = approaches / np.linalg.norm(approaches, axis=1, keepdims=True)
+    xt = np.asarray(x_ref, dtype=np.float64)[None, :] - (zt @ np.asarray(x_ref, dtype=np.float64))[:, None] * zt
+    xt /= np.linalg.norm(xt, axis=1, keepdims=True)
+    return np.ascontiguousarray(np.stack([xt, np.cross(zt, xt), zt], axis=2))
 
 
 @dataclass(frozen=True)
@@ -1560,12 +1571,8 @@ class SuctionGraspPlanner:
         """(M, 3, 3) tool axes (columns x, y, z; z = approach, x = the camera's x made perpendicular) and (M,)
         approach standoffs: the tool tip starts at the camera (its depth of the contact along the approach) unless
         ``approach_standoff_m`` is set."""
-        zt = approaches_cam / np.linalg.norm(approaches_cam, axis=1, keepdims=True)
-        xt = np.zeros_like(zt)
-        xt[:, 0] = 1.0
-        xt -= zt[:, :1] * zt
-        xt /= np.linalg.norm(xt, axis=1, keepdims=True)
-        Rs = np.ascontiguousarray(np.stack([xt, np.cross(zt, xt), zt], axis=2))
+        Rs = tool_axes(approaches_cam, np.array([1.0, 0.0, 0.0]))
+        zt = Rs[:, :, 2]
         if self.params.approach_standoff_m is None:
             standoffs = np.maximum((contacts_cam * zt).sum(axis=1), 0.0)
         else:
