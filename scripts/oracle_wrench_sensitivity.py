@@ -1,11 +1,11 @@
 #!/usr/bin/env python3
 """Does the oracle's elastic limit kappa decide how graspable a target is? The wrench test's sensitivity to kappa.
 
-The README's Table 4.1 names one untested candidate for why our GridSearch needs fewer steps than the seed's: with
-our kappa (``OracleParams.elastic_limit_n`` = V / 2 pi, the paper's 0.005 having no readable unit) the robust
-wrench-resistance test passes almost every grasp that seals. This script varies kappa alone (every other constant,
-the contacts and the perturbation samples as precomputed: the precomputation's random draws do not depend on it)
-and prints, per target and kappa, one JSON line:
+docs/MEASUREMENTS.md's Table 4.1 section named one untested candidate for why our GridSearch needs fewer steps than
+the seed's: with our kappa (``OracleParams.elastic_limit_n`` = V / 2 pi, the paper's 0.005 having no readable
+unit) the robust wrench-resistance test passes almost every grasp that seals. This script varies kappa alone
+(every other constant, the contacts and the perturbation samples as precomputed: the precomputation's random draws
+do not depend on it) and prints, per target and kappa, one JSON line:
 
 * ``robust_of_sealing``: the fraction of the target's sealing grasps with q >= 0.75 in its rest pose in the first
   scene of ``--scene``/``--tier`` (the pose the benchmark's simulator settles it in);

@@ -25,7 +25,7 @@ view_planner:
     # view by G, the expected graspable target area from it (normals within the grasp planner's psi of the optical
     # axis, a sealing 15 mm ring, a free line of sight; plus the registered model's unseen surface):
     # score = alpha * (Delta I + graspability_weight * G) - (1 - alpha) * L / (pi r). Off: steps 1-7 exactly (the
-    # seed's AVPLUG). On by default: fewer steps on the mug, box and bottle (README, issue 14).
+    # seed's AVPLUG). On by default: fewer steps on the mug, box and bottle (README and docs/MEASUREMENTS.md, issue 14).
     graspability_gain: true
     graspability_weight: 2.0          # lambda: a view with G = 1 is worth two whole unknown fractions
     graspability_unknown_prior: 0.5   # P(free) of unknown voxels within the gripper length of a contact

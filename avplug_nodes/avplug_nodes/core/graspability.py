@@ -493,8 +493,8 @@ class ToolSweeps:
     shrunk by ``map_margin_m`` + half a voxel edge and farther than the contact patch radius + half a voxel
     diagonal from the contact, as in the grasp planner's test of the voxels its current cloud checks. Why: the
     line of sight alone let G promise grasps whose 63 mm flange or 100 mm camera body then met a neighbour beside
-    the target (README, issue 14: 99 % of the mug's blocked counter grasps). Unknown voxels keep the line-of-sight
-    prior (``graspability``); the lift and the workcell are not tested."""
+    the target (docs/MEASUREMENTS.md, issue 14: 99 % of the mug's blocked counter grasps). Unknown voxels keep the
+    line-of-sight prior (``graspability``); the lift and the workcell are not tested."""
 
     blocks: PointBlocks
     gripper: GripperModel

@@ -35,8 +35,8 @@ candidates were rejected. Steps (every step vectorized over all candidates; only
    every point but the target's own, each part's radius and half sizes are widened by ``obstacle_clearance_m``
    (3 mm; the ends stay): the cloud is tested at every ``collision_stride_px``-th pixel, and an exact sweep that
    passes along a seen occluder slips between its samples (measured: the camera body's corners brushing spray
-   bottles and bulbs 0.3-1.6 mm from a seen point; README, issue 12). Checked and colliding -> ``collision``;
-   feasible but never checked because a better one was free -> ``outranked``.
+   bottles and bulbs 0.3-1.6 mm from a seen point; docs/MEASUREMENTS.md, issue 12). Checked and colliding ->
+   ``collision``; feasible but never checked because a better one was free -> ``outranked``.
    Ranking: quality (rounded to 1e-3), then distance to the centroid of the visible target points (Dex-Net 3.0's
    planarity-centroid baseline: among planar patches, prefer central ones).
 
@@ -373,7 +373,7 @@ class SuctionGraspParams:
                                              "holds a point counting as checked (the camera body's corners met "
                                              "surfaces outside the image in voxels this frame's points made "
                                              "trusted). Off by default: measured, it saved one ideal-mode "
-                                             "collision and lost one realistic extraction (README)")
+                                             "collision and lost one realistic extraction (docs/MEASUREMENTS.md)")
     map_see_through_tol_m: float = param(0.002, "map_see_through: a ray passes a voxel when its return lies this "
                                                 "much plus 3 sigma of the axial noise (depth_noise_base_m, ...) "
                                                 "beyond the voxel's far side along it (m)", low=0.0)
@@ -1103,13 +1103,13 @@ class MapSweeps:
       surfaces that an earlier view had mapped, 0.28-0.43 m from the camera, where this frame returned nothing.
       Why not the grown gripper in the lift too: it stopped lifts that come out (it rises straight up, a few cm
       beside an occluder's top mapped by an earlier view), and in the 100-rollout runs every collision left was
-      one of the approach (README, issue 12). With ``map_exact_where_unseen`` off, only the blind zone's voxels
+      one of the approach (MEASUREMENTS.md, issue 12). With ``map_exact_where_unseen`` off, only the blind zone's voxels
       are tested apart, against the gripper shrunk by ``map_margin_m`` alone (the planner before 2026-12-24).
       A voxel that holds no point but that the frame sees through (``map_see_through``: every ray through it
       returns beyond it, ``cubes_seen_through``) counts as checked; one it sees through in part is replaced by its
       hidden cells (edge <= ``map_see_through_cell_m``), tested the same way at the cell's edge
       (``cell_shrink_m``; in the lift ``blind_lift_shrink_m``). Why: voxels an earlier view mapped from depth
-      noise or a silhouette's flying pixels stopped grasps that come out (README, "Voxels the frame sees
+      noise or a silhouette's flying pixels stopped grasps that come out (MEASUREMENTS.md, "Voxels the frame sees
       through"). With ``map_checked_in_view`` (off by default) a voxel that holds points of the current cloud
       counts as checked in the approach only when it lies wholly in the image; one reaching out of it is split the
       same way, a cell in view that holds a point counting as checked: the camera body's corners met surfaces
