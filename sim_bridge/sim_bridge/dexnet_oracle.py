@@ -807,6 +807,19 @@ def visible_contacts(points_world: np.ndarray, T_world_camera: np.ndarray, depth
         return inside & np.isfinite(rendered) & (np.abs(rendered - z) <= tolerance_m)
 
 
+def robust_mask(grasps: OracleGrasps, quality: np.ndarray, params: OracleParams) -> np.ndarray:
+    """The grasps that seal and reach the quality threshold (``quality``: ``current_quality``'s, for the target's
+    current pose), whatever the view: a grasp is available from a view only if it is among these."""
+    return grasps.seal_ok & (quality >= params.quality_threshold)
+
+
+def grasps_in_world(grasps: OracleGrasps, T_world_object: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The grasps' contacts (N x 3, metres) and approaches (N x 3 unit, into the surface) in the world frame, for
+    the target at T_world_object (4x4)."""
+    T_o = np.asarray(T_world_object, dtype=np.float64)
+    return grasps.contacts_obj @ T_o[:3, :3].T + T_o[:3, 3], grasps.approaches_obj @ T_o[:3, :3].T
+
+
 def match_grasps(grasps: OracleGrasps, T_world_object: np.ndarray, T_world_camera: np.ndarray, depth_m: np.ndarray,
                  intrinsics: CameraIntrinsics, params: OracleParams = OracleParams(),
                  quality: Optional[tuple] = None) -> OracleMatch:
@@ -819,13 +832,12 @@ def match_grasps(grasps: OracleGrasps, T_world_object: np.ndarray, T_world_camer
     T_o = np.asarray(T_world_object, dtype=np.float64)
     T_c = np.asarray(T_world_camera, dtype=np.float64)
     quality, g, requalified = quality if quality is not None else current_quality(grasps, T_o, params)
-    contacts_w = grasps.contacts_obj @ T_o[:3, :3].T + T_o[:3, 3]
-    approaches_w = grasps.approaches_obj @ T_o[:3, :3].T
+    contacts_w, approaches_w = grasps_in_world(grasps, T_o)
     cos = np.clip(approaches_w @ T_c[:3, 2], -1.0, 1.0)
     angle_deg = np.degrees(np.arccos(cos))
     aligned = angle_deg <= params.max_approach_angle_deg
     visible = visible_contacts(contacts_w, T_c, depth_m, intrinsics, params.visibility_tolerance_m)
-    robust = grasps.seal_ok & (quality >= params.quality_threshold)
+    robust = robust_mask(grasps, quality, params)
     available = visible & aligned & robust
     idx = np.flatnonzero(available)
     order = idx[np.lexsort((angle_deg[idx], -quality[idx]))]

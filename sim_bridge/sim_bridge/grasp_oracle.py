@@ -27,7 +27,8 @@ import numpy as np
 from avplug_nodes.core.stable_poses import collision_com
 from avplug_nodes.core.suction_grasp import SuctionGraspParams, SuctionGraspPlanner
 from avplug_nodes.core.types import GraspPlanResult, RGBDFrame, SuctionGrasp
-from sim_bridge.dexnet_oracle import OracleMatch, OracleParams, current_quality, match_grasps, oracle_grasps
+from sim_bridge.dexnet_oracle import (OracleMatch, OracleParams, current_quality, grasps_in_world, match_grasps,
+                                      oracle_grasps, robust_mask)
 from sim_bridge.grasp_execution import GraspExecutionParams, SceneSurface, tool_path_blocked
 
 ORACLES = ('dexnet3', 'planarity')
@@ -114,10 +115,10 @@ class SimGraspOracle:
                              'grasps')
         T_obj = self.world.scene.object_pose(self.world.scene.target)
         quality = self._quality_for(T_obj)[0]
-        idx = np.flatnonzero(self._grasps.seal_ok & (quality >= self.dexnet.quality_threshold))
+        idx = np.flatnonzero(robust_mask(self._grasps, quality, self.dexnet))
         idx = idx[np.argsort(-quality[idx], kind='stable')]
-        contacts = self._grasps.contacts_obj[idx] @ T_obj[:3, :3].T + T_obj[:3, 3]
-        return contacts, self._grasps.approaches_obj[idx] @ T_obj[:3, :3].T, quality[idx]
+        contacts, approaches = grasps_in_world(self._grasps, T_obj)
+        return contacts[idx], approaches[idx], quality[idx]
 
     @property
     def surface(self) -> SceneSurface:
