@@ -103,8 +103,8 @@ One ``plan`` call, on the occupancy map M of the current episode (states -1 unkn
    view on the line solves). The revisit and refused-view rules apply to them as to all. With
    ``graspability_tool_check`` (off by default: fewer steps on the mug, box and bottle in ideal mode, nothing with
    realistic sensing and the Fetch arm; docs/MEASUREMENTS.md, "The tool in G") the line of sight is not the only
-   test: the best-ranked view's pairs also get the grasp planner's approach sweep of the whole gripper (cup, shaft, camera body, flange) against
-   the map's occupied voxels (``graspability.ToolSweeps``), and a pair it blocks drops out of G. Tested G is at
+   test: the best-ranked view's pairs also get the grasp planner's approach sweep of the whole gripper (cup,
+   shaft, camera body, flange) against the map's occupied voxels (``graspability.ToolSweeps``), and a pair it blocks drops out of G. Tested G is at
    most untested G, so this runs lazily: the best view is tested and re-scored until the best is a tested one
    (at most ``tool_check_max_views`` per plan, ``tool_check_max_pairs`` pairs each). Fully occluded (no target
    points): G is never computed and the plan is exactly steps 1-7's; with the gain off (the seed's AVPLUG), likewise for every case
