@@ -104,13 +104,14 @@ One ``plan`` call, on the occupancy map M of the current episode (states -1 unkn
    ``graspability_tool_check`` (off by default: fewer steps on the mug, box and bottle in ideal mode, nothing with
    realistic sensing and the Fetch arm; docs/MEASUREMENTS.md, "The tool in G") the line of sight is not the only
    test: the best-ranked view's pairs also get the grasp planner's approach sweep of the whole gripper (cup,
-   shaft, camera body, flange) against the map's occupied voxels (``graspability.ToolSweeps``), and a pair it blocks drops out of G. Tested G is at
-   most untested G, so this runs lazily: the best view is tested and re-scored until the best is a tested one
-   (at most ``tool_check_max_views`` per plan, ``tool_check_max_pairs`` pairs each). Fully occluded (no target
-   points): G is never computed and the plan is exactly steps 1-7's; with the gain off (the seed's AVPLUG), likewise for every case
-   (``test/planner/test_planner_graspability_gain.py`` holds plans recorded before the gain existed). On by default
-   since it won on the four targets (docs/MEASUREMENTS.md "Four targets and the graspability gain": fewer steps in
-   22 of 24 configurations, less travel in 20, the same extraction).
+   shaft, camera body, flange) against the map's occupied voxels (``graspability.ToolSweeps``), and a pair it
+   blocks drops out of G. Tested G is at most untested G, so this runs lazily: the best view is tested and
+   re-scored until the best is a tested one (at most ``tool_check_max_views`` per plan, ``tool_check_max_pairs``
+   pairs each). Fully occluded (no target points): G is never computed and the plan is exactly steps 1-7's; with
+   the gain off (the seed's AVPLUG), likewise for every case (``test/planner/test_planner_graspability_gain.py``
+   holds plans recorded before the gain existed). On by default since it won on the four targets
+   (docs/MEASUREMENTS.md "Four targets and the graspability gain": fewer steps in 22 of 24 configurations, less
+   travel in 20, the same extraction).
 
 Frames: world (z up, worksurface z = 0), metres. The map is duck-typed (``avplug_nodes.core.occupancy_map``
 interface: ``support_plane_slice()``, ``raycast(origins, directions, max_lengths)``). No ROS imports.
