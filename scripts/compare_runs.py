@@ -57,8 +57,10 @@ def paired_configs(a_records: list[dict], b_records: list[dict], policy: str) ->
 
 
 def _steps(record: dict, max_steps: int) -> float:
-    """A rollout's steps, one without a grasp counted as ``max_steps`` + 1."""
-    return float(record['steps']) if record.get('grasp_found') else float(max_steps + 1)
+    """A rollout's steps, one without a grasp counted as ``max_steps`` + 1 (the table's rule)."""
+    from sim_bridge.bench.report_table import ranked_steps
+
+    return ranked_steps(record, max_steps)
 
 
 def compare(a_records: list[dict], b_records: list[dict], policy: str, max_steps: int) -> list[dict]:

@@ -92,10 +92,15 @@ def _group_key(record: dict) -> tuple:
     return (*config_rank((target_of(record), str(record['scene']), record['tier'])), policy_rank, policy)
 
 
+def ranked_steps(record: dict, max_steps: int) -> float:
+    """A rollout's steps as the paired tests rank them: one that found no grasp counts ``max_steps + 1``."""
+    return float(record['steps']) if record.get('grasp_found') else float(max_steps + 1)
+
+
 def paired_steps(records: Sequence[dict], scene: str, tier: int, policy: str, max_steps: int,
                  target: str = DEFAULT_TARGET) -> dict[int, float]:
-    """index -> steps of one configuration's rollouts (a rollout without a found grasp: ``max_steps + 1``)."""
-    return {int(r.get('index', 0)): (float(r['steps']) if r.get('grasp_found') else float(max_steps + 1))
+    """index -> steps of one configuration's rollouts (``ranked_steps``)."""
+    return {int(r.get('index', 0)): ranked_steps(r, max_steps)
             for r in records
             if (r['scene'], int(r['tier']), r['policy'], target_of(r)) == (scene, tier, policy, target)}
 
