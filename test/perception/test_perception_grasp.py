@@ -437,3 +437,23 @@ def test_perception_grasp_discounts_the_sensors_axial_noise_from_the_ring_residu
     far_from_planar = both & (q0 <= 0.5)
     assert far_from_planar.sum() > 10 and np.all(q1[far_from_planar] < 0.75)
     assert exact.status == exact_told.status == 'ok'
+
+
+def test_perception_grasp_smoothed_depth_discounts_only_the_noise_the_mean_leaves(box_frame):
+    """With ``depth_smoothing_px`` the ring points are means of about (2 h + 1)^2 noisy pixels, so the noise left in
+    the ring's residual is sigma^2 / n, not the raw sensor's sigma^2 (1.4 mm^2 at 0.4 m, more than q = 0.75's whole
+    1 mm^2 budget). On exact depth the discount may then lift a ring's q by a hair only: a ring across the box's
+    edge (q 0.3-0.7 without the discount) stays where it was instead of reading as flat."""
+    from avplug_msgs_py.sensor_spec import NGUYEN_AXIAL_BASE_M, NGUYEN_AXIAL_QUAD_M_PER_M2, NGUYEN_AXIAL_Z0_M
+
+    discount = dict(depth_noise_base_m=NGUYEN_AXIAL_BASE_M, depth_noise_quad_m_per_m2=NGUYEN_AXIAL_QUAD_M_PER_M2,
+                    depth_noise_z0_m=NGUYEN_AXIAL_Z0_M)
+    _, plain = _plan(box_frame, SuctionGraspParams(depth_smoothing_px=2))
+    _, told = _plan(box_frame, SuctionGraspParams(depth_smoothing_px=2, **discount))
+    q0, q1 = plain.quality, told.quality
+    both = np.isfinite(q0) & np.isfinite(q1)  # same normals and rings: the discount only changes q
+    curved = both & (q0 >= 0.3) & (q0 <= 0.7)
+    assert curved.sum() > 5
+    assert np.all(q1[both] >= q0[both] - 1e-12)
+    assert np.all(q1[curved] - q0[curved] < 0.02)  # measured: the raw sigma^2 lifted them by 0.06-0.15, 9 of 17 to >= 0.75
+    assert np.all(q1[curved] < 0.75)

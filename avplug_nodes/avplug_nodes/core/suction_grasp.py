@@ -1274,11 +1274,14 @@ class MapSweeps:
 
 
 # ------------------------------------------------------------------------------------------------ planner
-def _smoothed_depth(depth: np.ndarray, valid: np.ndarray, half_width_px: int) -> np.ndarray:
+def _smoothed_depth(depth: np.ndarray, valid: np.ndarray, half_width_px: int,
+                    with_counts: bool = False):
     """float32 depth averaged over the valid pixels of each (2 h + 1)^2 box (normalized convolution: no mixing
     with background or holes); invalid pixels keep their value. Why: a structured-light sensor's per-pixel axial
     noise (about 1.2-1.5 mm at 0.4-0.7 m) is as large as the 1 mm ring residual of q = 0.75, so unsmoothed, the
-    planner reads sensor noise as curvature; a box of (2 h + 1)^2 pixels cuts white noise by 2 h + 1."""
+    planner reads sensor noise as curvature; a box of (2 h + 1)^2 pixels cuts white noise by 2 h + 1.
+    ``with_counts``: also the float32 number of valid pixels each smoothed depth averages (1 where not smoothed), so
+    the ring's noise discount can use the noise left after the mean (sigma^2 / count), not the raw sensor's."""
     import cv2
 
     k = 2 * int(half_width_px) + 1
@@ -1286,9 +1289,12 @@ def _smoothed_depth(depth: np.ndarray, valid: np.ndarray, half_width_px: int) ->
     num = cv2.boxFilter(np.where(valid, depth, 0.0).astype(np.float32), -1, (k, k), normalize=False,
                         borderType=cv2.BORDER_CONSTANT)
     den = cv2.boxFilter(w, -1, (k, k), normalize=False, borderType=cv2.BORDER_CONSTANT)
+    smoothed = valid & (den > 0)
     with np.errstate(invalid='ignore', divide='ignore'):
-        out = np.where(valid & (den > 0), num / den, depth)
-    return out.astype(np.float32)
+        out = np.where(smoothed, num / den, depth).astype(np.float32)
+    if not with_counts:
+        return out
+    return out, np.where(smoothed, np.rint(den), 1.0).astype(np.float32)
 
 
 def _angle_deg(cos_values: np.ndarray) -> np.ndarray:
@@ -1356,8 +1362,9 @@ class SuctionGraspPlanner:
         # everything below works on the mask's bounding box (ring and normal neighbours never leave the mask)
         V = valid_full[v0:v1, u0:u1]
         D = depth[v0:v1, u0:u1]
+        averaged = None  # valid pixels behind each smoothed depth: its noise is sigma^2 / averaged
         if p.depth_smoothing_px > 0:
-            D = _smoothed_depth(D, V, p.depth_smoothing_px)
+            D, averaged = _smoothed_depth(D, V, p.depth_smoothing_px, with_counts=True)
         h, w = V.shape
         fx, fy, cx, cy = intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy
         xs = ((np.arange(u0, u1, dtype=np.float32) - np.float32(cx)) / np.float32(fx))
@@ -1434,7 +1441,15 @@ class SuctionGraspPlanner:
                 # its mean squared residual: what is left beyond that is the surface's own deviation
                 sigma = axial_noise_sigma_m(S[:, :, 2].mean(axis=1), p.depth_noise_base_m,
                                             p.depth_noise_quad_m_per_m2, p.depth_noise_z0_m)
-                residual_var = np.maximum(residual_var - (p.ring_points - 3) / p.ring_points * sigma ** 2, 0.0)
+                noise_var = sigma ** 2
+                if averaged is not None:
+                    # a smoothed depth is the mean of that many noisy pixels: its white noise is sigma^2 / n, and
+                    # discounting the raw sigma^2 (1.5 mm^2 at 0.5 m, more than q = 0.75's whole 1 mm^2) would
+                    # read rings up to ~1.5 mm off planar as flat. Neighbouring ring points share pixels, so a
+                    # little of that noise is correlated and the plane absorbs it: what this over-discounts is
+                    # at most sigma^2 / n (~0.06 mm^2 for a 5 x 5 box at 0.5 m)
+                    noise_var = noise_var * (1.0 / averaged[rv, ru]).mean(axis=1)
+                residual_var = np.maximum(residual_var - (p.ring_points - 3) / p.ring_points * noise_var, 0.0)
             rms = np.sqrt(residual_var)
             approach_cam[live] = axis
             quality[live] = np.clip(1.0 - rms / p.planarity_scale_m, 0.0, 1.0)
