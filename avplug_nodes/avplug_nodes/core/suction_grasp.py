@@ -324,7 +324,9 @@ class SuctionGraspParams:
                                     low=0.0)
     depth_smoothing_px: int = param(0, "half-width of the box mean the target's depth is smoothed with before the "
                                        'normals and the ring fit (px; over valid target pixels only); 0 = off (exact '
-                                       'depth); for a noisy depth sensor', low=0, high=10)
+                                       'depth). With the simulated structured-light sensor 2 passed more grasps '
+                                       'but extracted fewer (more approach collisions; docs/MEASUREMENTS.md), so '
+                                       'the realistic settings leave it off', low=0, high=10)
     # collision
     check_collisions: bool = param(True, 'sweep the gripper along the approach and the lift against the cloud')
     extraction_m: float = param(0.3, 'upward extraction after the grasp (m, seed Fig. 3.2 E)', low=0.0)
