@@ -22,8 +22,8 @@ candidates were rejected. Steps (every step vectorized over all candidates; only
    q >= 0.8 <=> e <= 0.8 mm; a flat face gives q ~ 1, a ring across a box edge q ~ 0. With a noisy sensor
    (``depth_noise_base_m`` / ``depth_noise_quad_m_per_m2`` > 0: its axial sigma_z(z), ``sensor_spec``) e^2 first loses
    the (R - 3) / R sigma_z^2 that R noisy ring points leave in a least-squares plane's mean squared residual: what
-   remains is the surface's own deviation. Below ``quality_threshold``
-   (0.75 sim / 0.8 physical) -> ``low_quality``.
+   remains is the surface's own deviation (with ``depth_smoothing_px`` each ring point's sigma_z^2 / n, n the pixels
+   its smoothed depth averages). Below ``quality_threshold`` (0.75 sim / 0.8 physical) -> ``low_quality``.
 4. **Collision** (candidates that pass 1-3, in order of decreasing quality, until the first collision-free one):
    the gripper model is swept (a) along the approach axis from the camera standoff (the tool tip starts
    ``approach_standoff_m`` before the contact; default: at the camera's depth of the contact) to the contact, and
