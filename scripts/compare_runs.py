@@ -25,6 +25,7 @@ from typing import Optional
 import numpy as np
 
 from avplug_nodes.tools.cli import int_at_least, one_line_error
+from sim_bridge.bench.report_table import ranked_steps  # a rollout without a grasp: max_steps + 1
 
 
 def _median(values) -> Optional[float]:
@@ -56,13 +57,6 @@ def paired_configs(a_records: list[dict], b_records: list[dict], policy: str) ->
     return configs
 
 
-def _steps(record: dict, max_steps: int) -> float:
-    """A rollout's steps, one without a grasp counted as ``max_steps`` + 1 (the table's rule)."""
-    from sim_bridge.bench.report_table import ranked_steps
-
-    return ranked_steps(record, max_steps)
-
-
 def compare(a_records: list[dict], b_records: list[dict], policy: str, max_steps: int) -> list[dict]:
     """One dict per configuration of the pairs (module docstring). Raises ValueError when a pair's seeds differ."""
     from sim_bridge.bench.report_table import config_rank, wilcoxon_less
@@ -72,7 +66,7 @@ def compare(a_records: list[dict], b_records: list[dict], policy: str, max_steps
     for cfg in sorted(configs, key=config_rank):
         pairs = configs[cfg]
 
-        sa, sb = [_steps(ra, max_steps) for ra, _ in pairs], [_steps(rb, max_steps) for _, rb in pairs]
+        sa, sb = [ranked_steps(ra, max_steps) for ra, _ in pairs], [ranked_steps(rb, max_steps) for _, rb in pairs]
         ea = [bool(ra.get('success')) for ra, _ in pairs]
         eb = [bool(rb.get('success')) for _, rb in pairs]
         rows.append({'target': cfg[0], 'scene': cfg[1], 'tier': cfg[2], 'pairs': len(pairs),
@@ -98,12 +92,12 @@ def pooled(a_records: list[dict], b_records: list[dict], policy: str, max_steps:
         by_target.setdefault(target, []).extend(pairs)
 
     def outcome(r):
-        return _steps(r, max_steps), bool(r.get('success')), round(float(r.get('distance_m') or 0.0), 6)
+        return ranked_steps(r, max_steps), bool(r.get('success')), round(float(r.get('distance_m') or 0.0), 6)
 
     out = []
     for target, pairs in sorted(by_target.items()):
-        sa = np.array([_steps(ra, max_steps) for ra, _ in pairs])
-        sb = np.array([_steps(rb, max_steps) for _, rb in pairs])
+        sa = np.array([ranked_steps(ra, max_steps) for ra, _ in pairs])
+        sb = np.array([ranked_steps(rb, max_steps) for _, rb in pairs])
         both = [(ra, rb) for ra, rb in pairs if ra.get('success') and rb.get('success')]
         out.append({'target': target, 'pairs': len(pairs),
                     'same': sum(outcome(ra) == outcome(rb) for ra, rb in pairs),

@@ -15,8 +15,8 @@ so the kernels are compiled for the argument types the nodes and the benchmark p
 multi-threaded kernels, the projector-shadow rule and the view planner's tool test (options no episode here
 uses). Last, every kernel of those modules must hold a compiled signature (``uncompiled_kernels``): a kernel added
 without a warm-up here fails the bootstrap instead of being compiled by each of the suite's processes that meets it
-first (a fresh clone's suite compiled five such kernels and signatures, 2026-12-18). ``python -m sim_bridge.warm_jit``; exit 0, or 1 with the
-reason when an episode crashed or a kernel was left cold (the cache then holds what compiled).
+first (a fresh clone's suite compiled five such kernels and signatures, 2026-12-18). ``python -m sim_bridge.warm_jit``;
+exit 0, or 1 with the reason when an episode crashed or a kernel was left cold (the cache then holds what compiled).
 """
 from __future__ import annotations
 

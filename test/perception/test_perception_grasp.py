@@ -455,5 +455,6 @@ def test_perception_grasp_smoothed_depth_discounts_only_the_noise_the_mean_leave
     curved = both & (q0 >= 0.3) & (q0 <= 0.7)
     assert curved.sum() > 5
     assert np.all(q1[both] >= q0[both] - 1e-12)
-    assert np.all(q1[curved] - q0[curved] < 0.02)  # measured: the raw sigma^2 lifted them by 0.06-0.15, 9 of 17 to >= 0.75
+    # measured: the raw sigma^2 lifted them by 0.06-0.15, 9 of 17 to >= 0.75
+    assert np.all(q1[curved] - q0[curved] < 0.02)
     assert np.all(q1[curved] < 0.75)

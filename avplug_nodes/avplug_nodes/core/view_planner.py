@@ -109,7 +109,7 @@ One ``plan`` call, on the occupancy map M of the current episode (states -1 unkn
    re-scored until the best is a tested one (at most ``tool_check_max_views`` per plan, ``tool_check_max_pairs``
    pairs each). Fully occluded (no target points): G is never computed and the plan is exactly steps 1-7's; with
    the gain off (the seed's AVPLUG), likewise for every case (``test/planner/test_planner_graspability_gain.py``
-   holds plans recorded before the gain existed). On by default since it won on the four targets
+   holds plans recorded before the gain existed). The gain is on by default since it won on the four targets
    (docs/MEASUREMENTS.md "Four targets and the graspability gain": fewer steps in 22 of 24 configurations, less
    travel in 20, the same extraction).
 
