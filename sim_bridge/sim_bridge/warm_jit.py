@@ -13,9 +13,10 @@ checks, the HSV detector, the map, the renderer) on the tabletop and on the coun
 path that tests one obstacle against the remaining candidates), and one with realistic sensing and the Fetch-like arm,
 so the kernels are compiled for the argument types the nodes and the benchmark pass them; then the map's
 multi-threaded kernels, the projector-shadow rule and the view planner's tool test (options no episode here
-uses). Last, every kernel of those modules must hold a compiled signature (``uncompiled_kernels``): a kernel added
-without a warm-up here fails the bootstrap instead of being compiled by each of the suite's processes that meets it
-first (a fresh clone's suite compiled five such kernels and signatures, 2026-12-18). ``python -m sim_bridge.warm_jit``;
+uses). Last, every kernel of those modules must hold a compiled signature, in this process or in the on-disk cache
+(``uncompiled_kernels``): a kernel added without a warm-up here fails the bootstrap instead of being compiled by
+each of the suite's processes that meets it first (a fresh clone's suite compiled five such kernels and signatures,
+2026-12-18). ``python -m sim_bridge.warm_jit``;
 exit 0, or 1 with the reason when an episode crashed or a kernel was left cold (the cache then holds what compiled).
 """
 from __future__ import annotations
@@ -70,9 +71,25 @@ def _warm_tool_check() -> None:
                                      0.01, -0.005)
 
 
+def _cached_on_disk(kernel) -> bool:
+    """True when numba's on-disk cache holds a compiled overload of ``kernel`` for its current source.
+
+    A kernel called only from other kernels is compiled in a process only when its caller is: when the caller is
+    loaded from the cache, the callee stays without a signature in that process although the cache holds it (its
+    index was written when the caller was compiled). Without this test a second bootstrap on a warm cache (after a
+    change to a setup file, say) named four such kernels cold and failed. numba keeps no public API for the
+    question: its cache index loader (which drops an index whose source stamp is stale) answers it, and on any error
+    the kernel counts as not cached."""
+    try:
+        return bool(kernel._cache._cache_file._load_index())
+    except Exception:  # noqa: BLE001 — a numba without these internals: the in-process signatures decide alone
+        return False
+
+
 def uncompiled_kernels(modules=KERNEL_MODULES) -> list[str]:
-    """'module.function' of every numba kernel in ``modules`` with no compiled signature in this process (kernels
-    marked ``inline='always'`` are compiled into their callers and never on their own)."""
+    """'module.function' of every numba kernel in ``modules`` with no compiled signature in this process and none
+    in the on-disk cache (kernels marked ``inline='always'`` are compiled into their callers and never on their
+    own)."""
     import importlib
 
     from numba.core.registry import CPUDispatcher
@@ -82,7 +99,8 @@ def uncompiled_kernels(modules=KERNEL_MODULES) -> list[str]:
         module = importlib.import_module(name)
         for attr, obj in vars(module).items():
             if (isinstance(obj, CPUDispatcher) and obj.__module__ == name
-                    and obj.targetoptions.get('inline', 'never') != 'always' and not obj.signatures):
+                    and obj.targetoptions.get('inline', 'never') != 'always' and not obj.signatures
+                    and not _cached_on_disk(obj)):
                 cold.append(f'{name}.{attr}')
     return cold
 

@@ -43,3 +43,43 @@ def test_the_warm_up_covers_the_modules_that_hold_kernels():
             if re.search(r'^\s*@numba\.njit', path.read_text(), re.MULTILINE):
                 with_kernels.add('.'.join(path.relative_to(root / pkg).with_suffix('').parts))
     assert with_kernels == set(KERNEL_MODULES)
+
+
+def test_a_kernel_compiled_only_inside_a_cached_caller_is_not_cold(tmp_path):
+    """On a warm cache a callee has no signature in the process (its caller came from the cache whole), yet the
+    cache holds it: a second bootstrap must not call it cold (it did, after a setup-file change, 2026-12-25)."""
+    import os
+    import subprocess
+
+    (tmp_path / 'warm_jit_cached_probe.py').write_text(textwrap.dedent('''
+        import numba
+
+        @numba.njit(cache=True)
+        def callee(x):
+            return x * 2.0
+
+        @numba.njit(cache=True)
+        def caller(x):
+            return callee(x) + 1.0
+    '''))
+    script = textwrap.dedent('''
+        import json
+        import warm_jit_cached_probe as probe
+        from sim_bridge.warm_jit import uncompiled_kernels
+
+        assert probe.caller(1.0) == 3.0
+        print(json.dumps({'callee_signatures': len(probe.callee.signatures),
+                          'cold': uncompiled_kernels(('warm_jit_cached_probe',))}))
+    ''')
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / 'cache'),
+               PYTHONPATH=os.pathsep.join([str(tmp_path), os.environ.get('PYTHONPATH', '')]))
+
+    def run() -> dict:
+        import json
+
+        proc = subprocess.run([sys.executable, '-c', script], env=env, capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        return json.loads(proc.stdout.strip().splitlines()[-1])
+
+    assert run() == {'callee_signatures': 1, 'cold': []}  # cold cache: both compile in the process
+    assert run() == {'callee_signatures': 0, 'cold': []}  # warm cache: the callee only in the cache, and not cold
