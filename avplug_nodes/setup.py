@@ -31,7 +31,7 @@ setup(
         'avplug-bag = avplug_nodes.entry_points:avplug_bag',
         'avplug-report = avplug_nodes.entry_points:avplug_report',
         # the DDS round-trip probes of the foundation tests: a 640x480 PointCloud2 between two processes
-        'avplug-cloud-talker = avplug_nodes.tools.cloud_probe:talker_main',
-        'avplug-cloud-listener = avplug_nodes.tools.cloud_probe:listener_main',
+        'avplug-cloud-talker = avplug_nodes.entry_points:avplug_cloud_talker',
+        'avplug-cloud-listener = avplug_nodes.entry_points:avplug_cloud_listener',
     ]},
 )

@@ -42,3 +42,11 @@ def avplug_bag() -> int:
 
 def avplug_report() -> None:
     shutdown.run_main('avplug_nodes.tools.report')
+
+
+def avplug_cloud_talker() -> None:
+    shutdown.run_main('avplug_nodes.tools.cloud_probe', 'talker_main')
+
+
+def avplug_cloud_listener() -> None:
+    shutdown.run_main('avplug_nodes.tools.cloud_probe', 'listener_main')

@@ -2,10 +2,11 @@
 
 Each trial starts the executable as a test would (its own session, default SIGINT / SIGTERM), waits a random time
 drawn over its whole life — importing, building / warming up, idle (the executive waiting for a graph, the recorder
-recording, the player playing) — sends SIGINT or SIGTERM (alternating), and requires exit code 0 within
-``EXIT_S``. The launcher's trials include moments after the executive saw the whole graph, i.e. mid-episode. The
-recorder must leave a readable bag every time (also when stopped while importing), the report a complete page or
-none, the executive a complete result file or none.
+recording, the player playing, the DDS probes' talker publishing and listener waiting) — sends SIGINT or SIGTERM
+(alternating), and requires exit code 0 within ``EXIT_S``. The launcher's trials include moments after the executive
+saw the whole graph, i.e. mid-episode. The recorder must leave a readable bag every time (also when stopped while
+importing), the report a complete page or none, the executive a complete result file or none, the listener no
+digest (no cloud came) and no temporary file.
 
 Not covered (and documented in README): the first ~50 ms of interpreter start-up, before any project code runs,
 where a signal still has its default action (SIGTERM kills, an inherited SIG_IGN ignores).
@@ -44,7 +45,8 @@ LAUNCHER = ROOT / 'ros_ws' / 'run_graph.sh'
 # the rest
 LATEST_S = {'sim_bridge': 6.0, 'octree_mapper': 3.0, 'target_detector': 2.0, 'suction_grasp_planner': 2.5,
             'view_planner': 3.5, 'arm_executive': 2.0, 'avplug_live': 5.0, 'avplug-bag record': 2.0,
-            'avplug-bag play': 2.0, 'avplug-report': 2.5, 'launcher': 2.0}
+            'avplug-bag play': 2.0, 'avplug-report': 2.5, 'avplug-cloud-talker': 2.0, 'avplug-cloud-listener': 2.0,
+            'launcher': 2.0}
 
 
 @pytest.fixture(scope='module')
@@ -63,6 +65,10 @@ def _argv(name: str, tmp: Path, i: int, bag: Path) -> list[str]:
         return [console_script('avplug-bag'), 'play', str(bag), '--loop', '--rate', '1']
     if name == 'avplug-report':
         return [console_script('avplug-report'), str(bag), '--out', str(tmp / f'report_{i}.html')]
+    if name in ('avplug-cloud-talker', 'avplug-cloud-listener'):  # a topic each: a talker never meets a listener
+        argv = [console_script(name), '--topic', f'/avplug_test/stress_cloud_{i}', '--ack-topic',
+                f'/avplug_test/stress_ack_{i}', '--timeout-s', '60']
+        return argv + (['--output', str(tmp / f'digest_{i}.json')] if name == 'avplug-cloud-listener' else [])
     if name == 'launcher':
         return ['bash', str(LAUNCHER), '--out', str(tmp / f'graph_{i}'), '--no-report', '--grace', '10']
     if name == 'avplug_live':  # a free port each: several trials run at a time
@@ -85,6 +91,9 @@ def _check_artifacts(name: str, tmp: Path, i: int, log: str) -> None:
         if page.exists():
             assert page.read_text().rstrip().endswith('</html>'), log
         assert not list(tmp.glob(f'.report_{i}.html.*.tmp')), 'a temporary file was left behind'
+    elif name == 'avplug-cloud-listener':  # stopped before any cloud came: no digest, and no temporary file
+        assert not (tmp / f'digest_{i}.json').exists(), log
+        assert not list(tmp.glob(f'.digest_{i}.json.*.tmp')), 'a temporary file was left behind'
     elif name == 'arm_executive':
         result = tmp / f'result_{i}.json'
         if result.exists():

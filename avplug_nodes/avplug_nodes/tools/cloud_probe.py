@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -28,6 +27,7 @@ from avplug_msgs_py import names
 from avplug_msgs_py.errors import MessageDecodeError
 from avplug_msgs_py.point_cloud2 import cloud_to_xyz, xyz_to_cloud
 from avplug_msgs_py.stamps import stamp_to_ns
+from avplug_nodes import shutdown
 from avplug_nodes.tools.cli import int_at_least, one_line_error, positive_float
 
 PROBE_STAMP_NS = 1_700_000_000_123_456_789  # fixed, so the decoded header is deterministic too
@@ -134,7 +134,6 @@ class CloudTalker:
 def talker_main(args: Optional[list[str]] = None) -> int:
     """Console script ``avplug-cloud-talker``: exit 0 when a listener acked the same digest, 1 otherwise."""
     import rclpy
-    from rclpy.executors import ExternalShutdownException
 
     opts = _talker_parser().parse_args(_strip_ros_args(args))
     rclpy.init(args=args)
@@ -154,8 +153,6 @@ def talker_main(args: Optional[list[str]] = None) -> int:
         talker.node.get_logger().info(f'acknowledged after {talker.sent} publications: digest matches '
                                       f'{want["sha256"][:16]}...')
         return 0
-    except (KeyboardInterrupt, ExternalShutdownException):
-        return 130
     finally:
         if talker is not None:
             talker.node.destroy_node()
@@ -212,16 +209,12 @@ def _write_json(obj: dict, output: str) -> None:
     if output == '-':
         print(text, flush=True)
         return
-    path = Path(output)
-    tmp = path.with_name(path.name + f'.tmp{os.getpid()}')
-    tmp.write_text(text + '\n')
-    os.replace(tmp, path)  # atomic: a reader never sees a half-written file
+    shutdown.write_text_atomic(Path(output), text + '\n')  # a reader, or a stop, never sees half a file
 
 
 def listener_main(args: Optional[list[str]] = None) -> int:
     """Console script ``avplug-cloud-listener``: exit 0 after writing the digest, 1 on timeout or write failure."""
     import rclpy
-    from rclpy.executors import ExternalShutdownException
 
     from avplug_msgs_py.status import json_to_string_msg
 
@@ -252,8 +245,6 @@ def listener_main(args: Optional[list[str]] = None) -> int:
         listener.node.get_logger().info(f'decoded {listener.result["shape"]} sha256 '
                                         f'{listener.result["sha256"][:16]}..., acked on {opts.ack_topic}')
         return 0
-    except (KeyboardInterrupt, ExternalShutdownException):
-        return 130
     finally:
         if listener is not None:
             listener.node.destroy_node()
