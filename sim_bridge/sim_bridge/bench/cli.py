@@ -10,6 +10,8 @@ import argparse
 import importlib
 import sys
 
+from avplug_nodes.tools.cli import one_line_error
+
 SUBCOMMANDS = {
     'render': ('sim_bridge.bench.render_bench', 'RGB + depth + mask rendering at 640x480'),
     'map': ('sim_bridge.bench.map_bench', 'occupancy-map insertion and ray casting, both backends'),
@@ -25,11 +27,13 @@ SUBCOMMANDS = {
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = argparse.ArgumentParser(prog='avplug-bench', description=__doc__.splitlines()[0])
+    parser.error = one_line_error(parser.prog)  # a bad argument: one line and exit 2, no usage dump
     sub = parser.add_subparsers(dest='command', metavar='COMMAND')
     sub.required = True
     chosen = argv[0] if argv and argv[0] in SUBCOMMANDS else None
     for name, (module_name, help_text) in SUBCOMMANDS.items():
         p = sub.add_parser(name, help=help_text)
+        p.error = one_line_error(p.prog)  # 'avplug-bench plan: error: ...' (a sub-command may set its own)
         p.set_defaults(_module=module_name)
         if name == chosen:
             importlib.import_module(module_name).add_arguments(p)
