@@ -25,6 +25,7 @@ import sys
 from pathlib import Path
 from typing import Optional
 
+from avplug_nodes.tools.cli import one_line_error
 from sim_bridge.bench.report_table import (format_table, load_results, summarize, target_label, target_of,
                                            wilcoxon_less)
 from sim_bridge.bench.solvable import extracted_of_solvable_text
@@ -127,6 +128,7 @@ def load_runs(paths: list[Path]) -> list[dict]:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.error = one_line_error('combine_gain_tables.py')  # a bad argument: one line, exit 2
     ap.add_argument('--gain-on', required=True, type=Path, nargs='+',
                     help='the gain-on run(s): together every policy, each once per rollout')
     ap.add_argument('--gain-off', type=Path, default=None,

@@ -20,6 +20,8 @@ from pathlib import Path
 
 import trimesh
 
+from avplug_nodes.tools.cli import one_line_error
+
 ROOT = Path(__file__).resolve().parents[1]
 MODELS_DIR = ROOT / 'avplug_nodes' / 'avplug_nodes' / 'models'
 
@@ -33,6 +35,7 @@ def model_bytes(kind: str) -> bytes:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.error = one_line_error('export_target_models.py')  # a bad argument: one line, exit 2
     parser.add_argument('--check', action='store_true', help='only compare; exit 1 if a file is missing or differs')
     parser.add_argument('--out', type=Path, default=MODELS_DIR, help=f'folder (default {MODELS_DIR})')
     args = parser.parse_args(argv)

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from avplug_nodes.tools.cli import one_line_error
 from sim_bridge.bench.report_table import difficulty, load_results, paired_steps, target_label, target_of
 
 
@@ -63,6 +64,7 @@ def format_rows(table: list[dict], max_steps: int) -> str:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.error = one_line_error('gridsearch_vs_difficulty.py')  # a bad argument: one line, exit 2
     parser.add_argument('runs', nargs='+', type=Path, help='avplug-bench rollouts output folders')
     parser.add_argument('--max-steps', type=int, default=212, help='the runs\' H (default: the seed\'s 212)')
     parser.add_argument('--out', type=Path, help='also write the table here')

@@ -27,6 +27,8 @@ import sys
 import time
 from pathlib import Path
 
+from avplug_nodes.tools.cli import one_line_error
+
 SERVICE = '/avplug_discovery_probe/reset'
 TOPIC = '/avplug_discovery_probe/status'
 JOIN_TIMEOUT_S = 30.0  # Fast DDS's default announcement period is 3 s: 10x that
@@ -73,6 +75,7 @@ def join(_args) -> int:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.error = one_line_error('measure_discovery.py')  # a bad argument: one line, exit 2
     ap.add_argument('--joins', type=int, default=10)
     ap.add_argument('--profile', choices=['project', 'stock', 'mixed'], default='project',
                     help="Fast DDS settings: the project's profile everywhere, stock everywhere, or mixed "

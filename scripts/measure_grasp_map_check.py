@@ -19,9 +19,12 @@ import sys
 
 import numpy as np
 
+from avplug_nodes.tools.cli import one_line_error
+
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.error = one_line_error('measure_grasp_map_check.py')  # a bad argument: one line, exit 2
     ap.add_argument('--seeds', type=int, default=5)
     ap.add_argument('--views', type=int, default=8, help='random views per scene seed')
     ap.add_argument('--resolution', type=float, nargs='+', default=[0.01, 0.03])

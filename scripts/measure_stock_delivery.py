@@ -28,6 +28,8 @@ import sys
 import time
 from pathlib import Path
 
+from avplug_nodes.tools.cli import one_line_error
+
 ROOT = Path(__file__).resolve().parents[1]
 TOPICS = ('/wrist_camera/color/image_raw', '/wrist_camera/depth/image_raw', '/wrist_camera/points')
 
@@ -108,6 +110,7 @@ def subscriber(args) -> int:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.error = one_line_error('measure_stock_delivery.py')  # a bad argument: one line, exit 2
     ap.add_argument('--duration-s', type=float, default=60.0)
     ap.add_argument('--rate-hz', type=float, default=5.0)
     ap.add_argument('--load-procs', type=int, default=2)

@@ -31,6 +31,8 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+from avplug_nodes.tools.cli import one_line_error
+
 ROOT = Path(__file__).resolve().parents[1]
 EXIT_S = 30.0  # an interrupted stand-in graph stops in < 1 s; a missed signal runs its 2 s episode to the end
 STAND_IN = r'''#!/usr/bin/env bash
@@ -133,6 +135,7 @@ def run(trials: int, parallel: int, latest_s: float, launcher: Path, seed: str, 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.error = one_line_error('stress_launcher_signals.py')  # a bad argument: one line, exit 2
     parser.add_argument('--trials', type=int, default=200)
     parser.add_argument('--parallel', type=int, default=4, help='trials at a time (default 4)')
     parser.add_argument('--latest-s', type=float, default=0.4,
