@@ -42,7 +42,33 @@ def test_miss_probes_take_only_the_policys_misses_with_the_runs_settings():
     assert probe['index'] == 1 and probe['seed'] == records[1]['seed'] and probe['stop_at_first']
     assert (probe['oracle'], probe['sensing'], probe['detector'], probe['stride']) == ('planarity', 'realistic',
                                                                                        'hsv', 3)
-    assert probe['grasp_params'] == {'check_map': False} and probe['arm'] == 'floating'
+    assert probe['grasp_params'] == {'check_map': False} and probe['arm'] == 'floating' and probe['draws'] == 1
+    (probe,) = solvable.miss_probes(records, summary, 'avplug', stride=3, draws=3)
+    assert probe['draws'] == 3
+
+
+def test_a_probe_with_draws_judges_each_pose_on_that_many_fresh_frames(monkeypatch):
+    """``draws``: each pose the camera can take is judged on that many frames, the same pose with fresh noise."""
+    import contextlib
+
+    from sim_bridge.bench import rollouts
+
+    real, frames = rollouts.judged_world, []
+
+    @contextlib.contextmanager
+    def never_graspable(probe):
+        with real(probe) as (world, _judge):
+            yield world, lambda frame: frames.append(frame) or False
+
+    monkeypatch.setattr(rollouts, 'judged_world', never_graspable)
+    out = probe_lattice({'probe': 'lattice', 'stop_at_first': True, 'stride': 90, 'draws': 2, 'scene': 'tabletop',
+                         'tier': 1, 'target': 'mug', 'seed': rollout_seed(0, 'tabletop', 1, 0), 'index': 0,
+                         'oracle': 'planarity', 'sensing': 'realistic', 'detector': 'hsv'})
+    judged_poses = 2 * out['views'] - out['poses_refused']
+    assert out['solvable'] is False and judged_poses > 0 and len(frames) == 2 * judged_poses
+    first, second = frames[0], frames[1]
+    assert np.array_equal(first.T_world_camera, second.T_world_camera)
+    assert not np.array_equal(first.depth_m, second.depth_m, equal_nan=True)
 
 
 def test_an_early_stopping_probe_agrees_with_the_full_probe():
@@ -84,6 +110,8 @@ def test_solvable_cli_probes_a_runs_misses_and_writes_its_table(tmp_path):
     (['{missing}'], 'no results.json'),
     (['{run}', '--policy', 'nbv'], 'holds no nbv rollouts'),
     (['{file_run}'], 'scene-file run'),
+    (['{run}', '--draws', '0'], 'argument --draws: must be >= 1, got 0'),
+    (['{run}', '--draws', '2'], "needs a lattice probe of a realistic-sensing run"),
 ])
 def test_solvable_cli_bad_arguments_exit_2_with_one_line(tmp_path, argv, needle):
     run, file_run = tmp_path / 'run', tmp_path / 'file_run'

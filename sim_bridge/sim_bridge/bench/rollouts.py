@@ -304,7 +304,9 @@ def probe_lattice(probe: dict) -> dict:
     lattice's raster order, trying each lattice position looking at the worksurface centre and then at the target's
     true centre, and has instead ``solvable`` (from some position a pose the camera can take is graspable; with
     ``arm: fetch`` the IK must reach it), ``first_graspable_view`` (the position's index in the probed list, or
-    None), ``views_probed`` (positions) and ``poses_refused``."""
+    None), ``views_probed`` (positions) and ``poses_refused``. ``draws`` (default 1) frames are judged per pose, each
+    a fresh draw of a realistic sensor's noise (the scene's frame stream runs on), and a pose is graspable when any
+    of them is."""
     from avplug_nodes.core.grid_search import GridSearchPlanner
 
     t0 = time.perf_counter()
@@ -318,6 +320,7 @@ def probe_lattice(probe: dict) -> dict:
             # each lattice position twice (``position_poses``); only poses the camera can take count: free of the
             # scene, reachable by the run's arm (``SimWorld.move_to``)
             centre_m = world.target_centre_m()
+            draws = int(probe.get('draws', 1))
             refused = 0
 
             def graspable_from(v) -> bool:
@@ -325,7 +328,7 @@ def probe_lattice(probe: dict) -> dict:
                 for pose in position_poses(v, centre_m, world.sphere):
                     if not world.move_to(pose).ok:
                         refused += 1
-                    elif judge(world.render(pose)):
+                    elif any(judge(world.render(pose)) for _ in range(draws)):
                         return True
                 return False
 

@@ -55,14 +55,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--aims', default='lattice', choices=AIMS,
                         help="lattice: the lattice's positions, each looking at the worksurface centre and through the "
                              "target (default); any: the any-aim search (dexnet3 runs only)")
+    parser.add_argument('--draws', type=int_at_least(1), default=1,
+                        help='realistic-sensing runs: frames judged per lattice pose, each a fresh draw of the '
+                             "sensor's noise; a pose counts as graspable when any of them is (default 1). With more "
+                             "than one, the files are solvable_draws<N>.json and .md, beside the one-frame probe's")
     parser.add_argument('--jobs', type=int_at_least(0), default=max(1, os.cpu_count() or 1),
                         help='parallel worker processes (0: run in this process)')
 
 
-def miss_probes(records: Sequence[dict], summary: dict, policy: str, stride: int, aims: str = 'lattice') -> list[dict]:
+def miss_probes(records: Sequence[dict], summary: dict, policy: str, stride: int, aims: str = 'lattice',
+                draws: int = 1) -> list[dict]:
     """One early-stopping probe per rollout of ``policy`` that did not extract its target (``aims`` 'lattice': the
     lattice walk; 'any': the any-aim search), with the run's oracle, sensing, detector and grasp parameters (a
-    record's own value first)."""
+    record's own value first); ``draws``: frames judged per lattice pose (``rollouts.probe_lattice``)."""
     from sim_bridge.bench.report_table import target_of
 
     probes = []
@@ -70,7 +75,7 @@ def miss_probes(records: Sequence[dict], summary: dict, policy: str, stride: int
         if r['policy'] != policy or r.get('success'):
             continue
         probes.append({'probe': 'any_aim' if aims == 'any' else 'lattice', 'stop_at_first': True,
-                       'stride': int(stride),
+                       'stride': int(stride), 'draws': int(draws),
                        'scene': r['scene'], 'tier': int(r['tier']), 'target': target_of(r),
                        'seed': int(r['seed']), 'index': int(r.get('index', 0)),
                        'oracle': r.get('oracle') or summary.get('oracle') or 'dexnet3',
@@ -168,23 +173,28 @@ def main(args: argparse.Namespace) -> int:
     if args.aims == 'any' and (summary.get('oracle') or 'dexnet3') != 'dexnet3':
         return _fail(f"--aims any needs a run judged by the dexnet3 oracle (its grasps are known before any view); "
                      f"{args.results} was judged by {summary.get('oracle')!r}")
+    if args.draws > 1 and (args.aims != 'lattice' or (summary.get('sensing') or 'ideal') != 'realistic'):
+        return _fail(f"--draws {args.draws} needs a lattice probe of a realistic-sensing run (an ideal sensor gives the "
+                     f"same frame every time); {args.results} was sensed {summary.get('sensing') or 'ideal'!r}")
 
     t0 = time.monotonic()
-    tasks = miss_probes(records, summary, args.policy, args.stride, args.aims)
+    tasks = miss_probes(records, summary, args.policy, args.stride, args.aims, args.draws)
     progress = _Progress(len(tasks), label='avplug-bench solvable', missed='unsolvable')
     slots: list[Optional[list]] = [None] * len(tasks)
     with shutdown.deferred():  # writing the results is never cut short
         interrupted = run_keeping_results(lambda: run_local(tasks, args.jobs, progress, slots), progress)
         probes = [p for results in slots if results for p in results]
         rows = tabulate(records, probes, args.policy)
-        out_summary = {'policy': args.policy, 'aims': args.aims, 'stride': args.stride, 'misses': len(tasks),
+        out_summary = {'policy': args.policy, 'aims': args.aims, 'stride': args.stride, 'draws': args.draws,
+                       'misses': len(tasks),
                        'probed': len(probes), 'interrupted': interrupted, 'wall_s': round(time.monotonic() - t0, 1),
                        'jobs': args.jobs, 'results': str(args.results)}
-        stem = OUTPUT_STEM[args.aims]
+        stem = OUTPUT_STEM[args.aims] + (f'_draws{args.draws}' if args.draws > 1 else '')
         shutdown.write_text_atomic(args.results / f'{stem}.json', json.dumps(
             {'probes': probes, 'configs': rows, 'summary': out_summary}, indent=1) + '\n')
         table = format_solvable(rows, 'lattice' if args.aims == 'lattice' else 'any aim')
-        how = (f'on the GridSearch lattice (stride {args.stride}, stop at the first graspable view)'
+        frames = f', {args.draws} frames per pose, graspable when any is' if args.draws > 1 else ''
+        how = (f'on the GridSearch lattice (stride {args.stride}{frames}, stop at the first graspable view)'
                if args.aims == 'lattice' else 'with the any-aim search (stop at the first graspable view)')
         header = (f"Misses of {args.policy} probed {how}, oracle {summary.get('oracle', 'dexnet3')}: {len(probes)} "
                   f"of {len(tasks)} misses, {out_summary['wall_s']:.0f} s wall, {args.jobs} jobs."
