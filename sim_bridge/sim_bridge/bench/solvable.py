@@ -174,8 +174,8 @@ def main(args: argparse.Namespace) -> int:
         return _fail(f"--aims any needs a run judged by the dexnet3 oracle (its grasps are known before any view); "
                      f"{args.results} was judged by {summary.get('oracle')!r}")
     if args.draws > 1 and (args.aims != 'lattice' or (summary.get('sensing') or 'ideal') != 'realistic'):
-        return _fail(f"--draws {args.draws} needs a lattice probe of a realistic-sensing run (an ideal sensor gives the "
-                     f"same frame every time); {args.results} was sensed {summary.get('sensing') or 'ideal'!r}")
+        return _fail(f"--draws {args.draws} needs a lattice probe of a realistic-sensing run (an ideal sensor gives "
+                     f"the same frame every time); {args.results} was sensed {summary.get('sensing') or 'ideal'!r}")
 
     t0 = time.monotonic()
     tasks = miss_probes(records, summary, args.policy, args.stride, args.aims, args.draws)
