@@ -19,7 +19,7 @@ import json
 import sys
 import time
 from pathlib import Path
-from typing import Optional
+from typing import Callable, Optional
 
 import numpy as np
 
@@ -69,6 +69,16 @@ def _strip_ros_args(args: Optional[list[str]]) -> list[str]:
 
     argv = sys.argv if args is None else ['prog', *args]
     return remove_ros_args(argv)[1:]
+
+
+def _spin_until(node, done: Callable[[], bool], timeout_s: float) -> bool:
+    """Spin ``node`` until ``done()`` or ``timeout_s`` (s) has passed; returns ``done()``."""
+    import rclpy
+
+    deadline = time.monotonic() + timeout_s
+    while not done() and time.monotonic() < deadline:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    return done()
 
 
 def _fail(prog: str, reason: str) -> int:
@@ -140,10 +150,7 @@ def talker_main(args: Optional[list[str]] = None) -> int:
     talker = None
     try:
         talker = CloudTalker(opts)
-        deadline = time.monotonic() + opts.timeout_s
-        while talker.ack is None and time.monotonic() < deadline:
-            rclpy.spin_once(talker.node, timeout_sec=0.05)
-        if talker.ack is None:
+        if not _spin_until(talker.node, lambda: talker.ack is not None, opts.timeout_s):
             return _fail('avplug-cloud-talker', f'no ack on {opts.ack_topic} within {opts.timeout_s:g} s '
                                                 f'({talker.sent} clouds sent on {opts.topic})')
         got = {k: talker.ack.get(k) for k in ('sha256', 'shape')}
@@ -223,10 +230,7 @@ def listener_main(args: Optional[list[str]] = None) -> int:
     listener = None
     try:
         listener = CloudListener(opts)
-        deadline = time.monotonic() + opts.timeout_s
-        while listener.result is None and time.monotonic() < deadline:
-            rclpy.spin_once(listener.node, timeout_sec=0.05)
-        if listener.result is None:
+        if not _spin_until(listener.node, lambda: listener.result is not None, opts.timeout_s):
             return _fail('avplug-cloud-listener', f'no valid PointCloud2 on {opts.topic} within {opts.timeout_s:g} s')
         try:
             _write_json(listener.result, opts.output)
@@ -234,14 +238,15 @@ def listener_main(args: Optional[list[str]] = None) -> int:
             return _fail('avplug-cloud-listener', f'cannot write {opts.output}: {exc}')
         # transient-local ack: a talker that matches late still gets it; stay until it has left (bounded)
         listener.ack_pub.publish(json_to_string_msg(listener.result))
-        linger_end = time.monotonic() + opts.linger_s
         seen_talker = False
-        while time.monotonic() < linger_end:
+
+        def talker_left() -> bool:
+            nonlocal seen_talker
             count = listener.ack_pub.get_subscription_count()
             seen_talker = seen_talker or count > 0
-            if seen_talker and count == 0:
-                break
-            rclpy.spin_once(listener.node, timeout_sec=0.05)
+            return seen_talker and count == 0
+
+        _spin_until(listener.node, talker_left, opts.linger_s)
         listener.node.get_logger().info(f'decoded {listener.result["shape"]} sha256 '
                                         f'{listener.result["sha256"][:16]}..., acked on {opts.ack_topic}')
         return 0
