@@ -14,7 +14,8 @@ on the lattice*. A rollout that extracted its target is solvable by definition, 
     extracted of solvable = extracted / (rollouts - unsolvable misses).
 
 The lattice is a 5-degree sample of V (630 tabletop / 259 counter positions); a policy whose views lie between
-lattice points, or aim elsewhere, could still find a grasp, and a noisy sensor's judgement is of one frame per pose,
+lattice points, or aim elsewhere, could still find a grasp, and a noisy sensor's judgement is of one frame per pose
+(``--draws N``: of N frames, fresh noise draws, graspable when any is; written to DIR/solvable_drawsN.json and .md),
 so "unsolvable" is evidence, not proof. ``--aims any`` (runs judged by the Dex-Net 3.0 oracle) searches far more
 aims instead: the grasp-driven search of ``sim_bridge.bench.aim_search`` (positions uniform on V besides the lattice's,
 a 5 cm grid of look-at points over the worksurface plus the aim through the target, only views that could offer one
