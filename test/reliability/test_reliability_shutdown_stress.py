@@ -5,8 +5,8 @@ drawn over its whole life — importing, building / warming up, idle (the execut
 recording, the player playing, the DDS probes' talker publishing and listener waiting) — sends SIGINT or SIGTERM
 (alternating), and requires exit code 0 within ``EXIT_S``. The launcher's trials include moments after the executive
 saw the whole graph, i.e. mid-episode. The recorder must leave a readable bag every time (also when stopped while
-importing), the report a complete page or none, the executive a complete result file or none, the listener no
-digest (no cloud came) and no temporary file.
+importing), the report a complete page or none, the executive a complete result file or none, the listener (fed
+a small cloud by the test) a complete digest or none, and no temporary file.
 
 Not covered (and documented in README): the first ~50 ms of interpreter start-up, before any project code runs,
 where a signal still has its default action (SIGTERM kills, an inherited SIG_IGN ignores).
@@ -25,6 +25,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from ros_helpers import console_script, default_signals, deferred_signals
@@ -37,6 +38,8 @@ EXIT_S = 20.0  # a clean exit takes < 1 s; 20x for a loaded machine
 # the launcher: its children finish starting (run_graph.sh ARM_WAIT_S, ~1 s), stop (--grace 10), and it reports
 LAUNCHER_EXIT_S = 45.0
 ROOT = Path(__file__).resolve().parents[2]
+STRESS_CLOUD_TOPIC = '/avplug_test/stress_cloud'  # what the listener trials receive (from the test's node)
+STRESS_CLOUD_SHAPE = (4, 4, 3)
 LAUNCHER = ROOT / 'ros_ws' / 'run_graph.sh'
 
 # name -> (argv builder (tmp dir, trial) -> argv, latest stop moment (s) after start)
@@ -45,7 +48,7 @@ LAUNCHER = ROOT / 'ros_ws' / 'run_graph.sh'
 # the rest
 LATEST_S = {'sim_bridge': 6.0, 'octree_mapper': 3.0, 'target_detector': 2.0, 'suction_grasp_planner': 2.5,
             'view_planner': 3.5, 'arm_executive': 2.0, 'avplug_live': 5.0, 'avplug-bag record': 2.0,
-            'avplug-bag play': 2.0, 'avplug-report': 2.5, 'avplug-cloud-talker': 2.0, 'avplug-cloud-listener': 2.0,
+            'avplug-bag play': 2.0, 'avplug-report': 2.5, 'avplug-cloud-talker': 2.0, 'avplug-cloud-listener': 3.0,
             'launcher': 2.0}
 
 
@@ -65,10 +68,12 @@ def _argv(name: str, tmp: Path, i: int, bag: Path) -> list[str]:
         return [console_script('avplug-bag'), 'play', str(bag), '--loop', '--rate', '1']
     if name == 'avplug-report':
         return [console_script('avplug-report'), str(bag), '--out', str(tmp / f'report_{i}.html')]
-    if name in ('avplug-cloud-talker', 'avplug-cloud-listener'):  # a topic each: a talker never meets a listener
-        argv = [console_script(name), '--topic', f'/avplug_test/stress_cloud_{i}', '--ack-topic',
+    if name == 'avplug-cloud-talker':  # a topic each, which no listener reads: it publishes until stopped
+        return [console_script(name), '--topic', f'/avplug_test/stress_cloud_{i}', '--ack-topic',
                 f'/avplug_test/stress_ack_{i}', '--timeout-s', '60']
-        return argv + (['--output', str(tmp / f'digest_{i}.json')] if name == 'avplug-cloud-listener' else [])
+    if name == 'avplug-cloud-listener':  # the test publishes a small cloud: it decodes, writes, acks and lingers
+        return [console_script(name), '--topic', STRESS_CLOUD_TOPIC, '--ack-topic', f'/avplug_test/stress_ack_{i}',
+                '--output', str(tmp / f'digest_{i}.json'), '--timeout-s', '60']
     if name == 'launcher':
         return ['bash', str(LAUNCHER), '--out', str(tmp / f'graph_{i}'), '--no-report', '--grace', '10']
     if name == 'avplug_live':  # a free port each: several trials run at a time
@@ -91,8 +96,10 @@ def _check_artifacts(name: str, tmp: Path, i: int, log: str) -> None:
         if page.exists():
             assert page.read_text().rstrip().endswith('</html>'), log
         assert not list(tmp.glob(f'.report_{i}.html.*.tmp')), 'a temporary file was left behind'
-    elif name == 'avplug-cloud-listener':  # stopped before any cloud came: no digest, and no temporary file
-        assert not (tmp / f'digest_{i}.json').exists(), log
+    elif name == 'avplug-cloud-listener':  # a digest, complete, or none (stopped before the cloud came)
+        digest = tmp / f'digest_{i}.json'
+        if digest.exists():
+            assert json.loads(digest.read_text())['shape'] == list(STRESS_CLOUD_SHAPE), log
         assert not list(tmp.glob(f'.digest_{i}.json.*.tmp')), 'a temporary file was left behind'
     elif name == 'arm_executive':
         result = tmp / f'result_{i}.json'
@@ -170,6 +177,15 @@ def _graph_log(tmp: Path, i: int) -> bytes:
 def test_reliability_stopped_at_random_moments_exits_0(name, tmp_path, episode_bag, ros_node):
     rng = random.Random(f'{name}-stress')
     stop = threading.Event()
+    if name == 'avplug-cloud-listener':  # a cloud for it to decode and write while it runs
+        from sensor_msgs.msg import PointCloud2
+
+        from avplug_msgs_py.point_cloud2 import xyz_to_cloud
+        from avplug_msgs_py.qos import SENSOR_DATA_QOS
+
+        cloud = xyz_to_cloud(np.ones(STRESS_CLOUD_SHAPE), 'wrist_camera_optical_frame', 0)
+        cloud_pub = ros_node.node.create_publisher(PointCloud2, STRESS_CLOUD_TOPIC, SENSOR_DATA_QOS)
+        ros_node.node.create_timer(0.05, lambda: cloud_pub.publish(cloud))
     if name == 'avplug-bag record':  # something to record while it runs
         from std_msgs.msg import String
 
