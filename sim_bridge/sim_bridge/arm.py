@@ -24,7 +24,9 @@ configurations, then a fixed-seed generator's) run together as one numpy batch, 
 improves. Among the solutions the one closest to ``seed_joints`` is returned (continuous joint motion). An
 answer is ``ok`` only when the pose is reached within ``position_tol_m`` (1e-4 m) and ``orientation_tol_deg``
 (0.01 deg); otherwise the pose is refused with a reason (the arm never "teleports"). No collision checking: the
-simulator does that with its own geometry.
+simulator tests the camera's body at a move (``SimWorld.check_view``) and the tool at a grasp, never the links;
+``scripts/arm_link_clearance.py`` measures what that leaves out (README: none of the IK's accepted lattice poses puts
+the arm's skeleton into a scene).
 
 Reachability of the seed's view spheres with the default base pose and camera mount (camera looking at the worksurface
 centre, no roll; grid theta every 5 deg in [theta_min, theta_max] x phi every 10 deg in [phi_min, phi_max]; from
