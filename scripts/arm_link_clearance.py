@@ -25,9 +25,10 @@ import numpy as np
 
 from avplug_nodes.tools.cli import int_at_least, one_line_error
 
-# (name, first frame, last frame) in FetchArm._joint_frames' order: 2 shoulder_lift, 4 elbow_flex, 6 wrist_flex,
-# 8 gripper_link
-ARM_SEGMENTS = (('upper arm', 2, 4), ('forearm', 4, 6), ('wrist', 6, 8))
+# (segment, from link, to link): capsules between the links' origins (FetchArm.forward_kinematics' frames)
+ARM_SEGMENTS = (('upper arm', 'shoulder_lift_link', 'elbow_flex_link'),
+                ('forearm', 'elbow_flex_link', 'wrist_flex_link'),
+                ('wrist', 'wrist_flex_link', 'gripper_link'))
 
 
 def _z_to(direction: np.ndarray) -> list[float]:
@@ -40,9 +41,9 @@ def _z_to(direction: np.ndarray) -> list[float]:
     return [*(axis / s * np.sin(half)), float(np.cos(half))]
 
 
-def links_in_scene(world, frames: np.ndarray, radius_m: float) -> list[tuple[str, str]]:
-    """(segment, body name) of every arm segment (a capsule of ``radius_m`` between two joint origins of ``frames``,
-    FetchArm._joint_frames' 10 x 4 x 4 world frames) that touches a body of ``world``'s scene."""
+def links_in_scene(world, frames: dict, radius_m: float) -> list[tuple[str, str]]:
+    """(segment, body name) of every arm segment (a capsule of ``radius_m`` between two link origins of ``frames``,
+    ``FetchArm.forward_kinematics``' {link name: 4 x 4 world frame}) that touches a body of ``world``'s scene."""
     import pybullet as pb
 
     client = world.scene.client
@@ -50,7 +51,7 @@ def links_in_scene(world, frames: np.ndarray, radius_m: float) -> list[tuple[str
              [(o.body_id, o.name) for o in world.scene.objects]
     hits = []
     for name, a, b in ARM_SEGMENTS:
-        p0, p1 = frames[a, :3, 3], frames[b, :3, 3]
+        p0, p1 = frames[a][:3, 3], frames[b][:3, 3]
         length = float(np.linalg.norm(p1 - p0))
         shape = pb.createCollisionShape(pb.GEOM_CAPSULE, radius=max(radius_m, 1e-4), height=length,
                                         physicsClientId=client)
@@ -78,6 +79,7 @@ def main(argv=None) -> int:
         parser.error(f'argument --radii: must be finite and >= 0, got {args.radii}')
 
     from avplug_nodes.core.grid_search import GridSearchPlanner
+    from sim_bridge.arm import FetchArm
     from sim_bridge.bench.rollouts import position_poses, rollout_seed
     from sim_bridge.world import SceneConfig, SimWorld
 
@@ -90,16 +92,14 @@ def main(argv=None) -> int:
                                          target=args.target, arm_mode='fetch'))
             scene_reachable, scene_hit = 0, collections.Counter()
             try:
-                arm, centre_m = world._arm_instance(), world.target_centre_m()
+                arm, centre_m = FetchArm(), world.target_centre_m()  # the world's own arm: the default base pose
                 for view in GridSearchPlanner(world.sphere).grid_views()[::args.stride]:
                     for pose in position_poses(view, centre_m, world.sphere):
-                        if world.check_view(pose):
-                            continue
-                        ok, q, _why = world._solve_ik(pose)
-                        if not ok:
+                        move = world.move_to(pose)  # as an episode's move: on V, camera free, IK reaches it
+                        if not move.ok:
                             continue
                         scene_reachable += 1
-                        frames = arm._joint_frames(q.reshape(1, 8))[0]
+                        frames = arm.forward_kinematics(move.joint_positions)
                         for r in args.radii:
                             hits = links_in_scene(world, frames, r)
                             scene_hit[r] += bool(hits)

@@ -8,12 +8,15 @@ import numpy as np
 from bench_scripts import load_script
 
 
-def _frames_with_forearm(p_elbow: np.ndarray, p_wrist: np.ndarray) -> np.ndarray:
-    """FetchArm._joint_frames-shaped frames whose only non-degenerate segment is the forearm (elbow -> wrist); the
-    upper arm and the wrist are 1 mm stubs at its ends."""
-    frames = np.tile(np.eye(4), (10, 1, 1))
-    frames[2, :3, 3], frames[4, :3, 3] = p_elbow + [0.0, 0.0, 0.001], p_elbow
-    frames[6, :3, 3], frames[8, :3, 3] = p_wrist, p_wrist + [0.0, 0.0, 0.001]
+def _frames_with_forearm(p_elbow: np.ndarray, p_wrist: np.ndarray) -> dict:
+    """FetchArm.forward_kinematics-shaped link frames whose only non-degenerate segment is the forearm (elbow ->
+    wrist); the upper arm and the wrist are 1 mm stubs at its ends."""
+    origins = {'shoulder_lift_link': p_elbow + [0.0, 0.0, 0.001], 'elbow_flex_link': p_elbow,
+               'wrist_flex_link': p_wrist, 'gripper_link': p_wrist + [0.0, 0.0, 0.001]}
+    frames = {}
+    for link, origin in origins.items():
+        frames[link] = np.eye(4)
+        frames[link][:3, 3] = origin
     return frames
 
 
