@@ -77,6 +77,10 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if any(not np.isfinite(r) or r < 0 for r in args.radii):
         parser.error(f'argument --radii: must be finite and >= 0, got {args.radii}')
+    from sim_bridge.objects import TARGET_KINDS
+
+    if args.target not in TARGET_KINDS:
+        parser.error(f"argument --target: invalid choice: {args.target!r} (choose from {', '.join(TARGET_KINDS)})")
 
     from avplug_nodes.core.grid_search import GridSearchPlanner
     from sim_bridge.arm import FetchArm
