@@ -25,7 +25,8 @@ from typing import Optional
 import numpy as np
 
 from avplug_nodes.tools.cli import int_at_least, one_line_error
-from sim_bridge.bench.report_table import ranked_steps  # a rollout without a grasp: max_steps + 1
+from sim_bridge.bench.report_table import (config_rank, load_results, ranked_steps, target_label, target_of,
+                                           wilcoxon_less)
 
 
 def _median(values) -> Optional[float]:
@@ -40,8 +41,6 @@ def _plan_ms(record: dict) -> list[float]:
 def paired_configs(a_records: list[dict], b_records: list[dict], policy: str) -> dict:
     """(target, scene, tier) -> the (A record, B record) pairs of the policy's rollouts in both runs, by index.
     Raises ValueError when a pair's seeds differ."""
-    from sim_bridge.bench.report_table import target_of
-
     def by_key(records):
         return {(target_of(r), r['scene'], int(r['tier']), int(r.get('index', 0))): r
                 for r in records if r['policy'] == policy}
@@ -59,8 +58,6 @@ def paired_configs(a_records: list[dict], b_records: list[dict], policy: str) ->
 
 def compare(a_records: list[dict], b_records: list[dict], policy: str, max_steps: int) -> list[dict]:
     """One dict per configuration of the pairs (module docstring). Raises ValueError when a pair's seeds differ."""
-    from sim_bridge.bench.report_table import config_rank, wilcoxon_less
-
     configs = paired_configs(a_records, b_records, policy)
     rows = []
     for cfg in sorted(configs, key=config_rank):
@@ -85,8 +82,6 @@ def compare(a_records: list[dict], b_records: list[dict], policy: str, max_steps
 
 def pooled(a_records: list[dict], b_records: list[dict], policy: str, max_steps: int) -> list[dict]:
     """One dict per target over all its configurations (module docstring)."""
-    from sim_bridge.bench.report_table import wilcoxon_less
-
     by_target: dict = {}
     for (target, _, _), pairs in paired_configs(a_records, b_records, policy).items():
         by_target.setdefault(target, []).extend(pairs)
@@ -114,8 +109,6 @@ def pooled(a_records: list[dict], b_records: list[dict], policy: str, max_steps:
 
 
 def format_pooled(rows: list[dict], label_a: str, label_b: str) -> str:
-    from sim_bridge.bench.report_table import target_label
-
     def f(v, digits):
         return '—' if v is None else f'{v:.{digits}f}'
 
@@ -131,8 +124,6 @@ def format_pooled(rows: list[dict], label_a: str, label_b: str) -> str:
 
 
 def format_rows(rows: list[dict], label_a: str, label_b: str) -> str:
-    from sim_bridge.bench.report_table import target_label
-
     def f(v, digits=1):
         return '—' if v is None else f'{v:.{digits}f}'
 
@@ -164,8 +155,6 @@ def main(argv=None) -> int:
     parser.add_argument('--max-steps', type=int_at_least(1), default=212)
     parser.add_argument('--out', type=Path, default=None)
     args = parser.parse_args(argv)
-    from sim_bridge.bench.report_table import load_results
-
     try:
         a, b = load_results(args.a), load_results(args.b)
     except FileNotFoundError as exc:

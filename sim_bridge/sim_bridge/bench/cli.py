@@ -33,7 +33,7 @@ def main(argv=None) -> int:
     chosen = argv[0] if argv and argv[0] in SUBCOMMANDS else None
     for name, (module_name, help_text) in SUBCOMMANDS.items():
         p = sub.add_parser(name, help=help_text)
-        p.error = one_line_error(p.prog)  # 'avplug-bench plan: error: ...' (a sub-command may set its own)
+        p.error = one_line_error(p.prog)  # 'avplug-bench plan: error: ...', every sub-command alike
         p.set_defaults(_module=module_name)
         if name == chosen:
             importlib.import_module(module_name).add_arguments(p)

@@ -68,7 +68,7 @@ from typing import Callable, Iterator, Optional
 import numpy as np
 
 from avplug_nodes import shutdown
-from avplug_nodes.tools.cli import int_at_least, one_line_error
+from avplug_nodes.tools.cli import int_at_least
 
 SCENES = ('tabletop', 'counter')
 TIERS = (1, 2, 3)
@@ -87,7 +87,6 @@ def rollout_seed(base_seed: int, scene: str, tier: int, index: int) -> int:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.error = one_line_error('avplug-bench rollouts')  # bad arguments: exit 2 with one line, no usage dump
     parser.add_argument('--scene', default='all', choices=SCENES + ('all',))
     parser.add_argument('--tier', default='all', choices=[str(t) for t in TIERS] + ['all'])
     parser.add_argument('--policy', default='all', choices=POLICIES + ('all',))

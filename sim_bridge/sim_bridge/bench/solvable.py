@@ -38,7 +38,7 @@ from pathlib import Path
 from typing import Optional, Sequence
 
 from avplug_nodes import shutdown
-from avplug_nodes.tools.cli import int_at_least, one_line_error
+from avplug_nodes.tools.cli import int_at_least
 
 SOLVABLE_STRIDE = 1  # every lattice position: a miss is called unsolvable only if the whole lattice fails
 AIMS = ('lattice', 'any')
@@ -48,7 +48,6 @@ OUTPUT_STEM = {'lattice': 'solvable', 'any': 'solvable_any_aim'}
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from sim_bridge.bench.rollouts import POLICIES
 
-    parser.error = one_line_error('avplug-bench solvable')
     parser.add_argument('results', type=Path, help='an `avplug-bench rollouts` output folder')
     parser.add_argument('--policy', default='avplug', choices=POLICIES, help="whose misses are probed")
     parser.add_argument('--stride', type=int_at_least(1), default=SOLVABLE_STRIDE,
