@@ -458,3 +458,40 @@ def test_perception_grasp_smoothed_depth_discounts_only_the_noise_the_mean_leave
     # measured: the raw sigma^2 lifted them by 0.06-0.15, 9 of 17 to >= 0.75
     assert np.all(q1[curved] - q0[curved] < 0.02)
     assert np.all(q1[curved] < 0.75)
+
+
+def test_perception_grasp_noise_allowance_widens_only_the_pixel_normals_prefilter(box_frame):
+    """With 1.3 mm of axial noise the 4 mm central-difference normals tilt by ~13 deg per image axis, so a psi test
+    on them turns away half of a face that looks straight at the camera (measured: 462 of 1,000 as ``normal_angle``).
+    ``normal_noise_allowance_sigmas`` widens that prefilter by the normal's own noise; the ring's fitted axis still
+    has to lie within psi, so a face seen from 20 deg off its normal passes no more than a few rings and no ring
+    whose axis is off psi. Without a noise model the option changes nothing."""
+    from avplug_msgs_py.sensor_spec import NOISY_SENSOR_GRASP_PARAMS, axial_noise_sigma_m
+
+    noise = {k: v for k, v in NOISY_SENSOR_GRASP_PARAMS.items() if k.startswith('depth_noise')}
+    passed = lambda c: np.isin(c.code, [CANDIDATE_CODES.index(k) for k in ('chosen', 'outranked')])
+    noisy = _noisy(box_frame, float(axial_noise_sigma_m(0.42)))
+    plain, plain_cands = _plan(noisy, SuctionGraspParams(**noise))
+    wide, wide_cands = _plan(noisy, SuctionGraspParams(normal_noise_allowance_sigmas=2.5, **noise))
+    assert plain.status == wide.status == 'ok'
+    assert passed(wide_cands).sum() > 1.8 * passed(plain_cands).sum()  # measured: 561 against 250
+    assert (wide_cands.code == CANDIDATE_CODES.index('normal_angle')).sum() < 50
+    assert _angle_deg(wide.best.approach_world, [0.0, 0.0, -1.0]) < 6.0  # straight into the top face
+    optical_axis = box_frame.T_world_camera[:3, 2]
+    for cands in (plain_cands, wide_cands):
+        ok = passed(cands)
+        cos = cands.approaches_world[ok] @ optical_axis
+        assert np.all(np.degrees(np.arccos(np.clip(cos, -1, 1))) <= 15.0 + 1e-9)
+    # the face 20 deg off the optical axis: the ring's axis still decides
+    scene = _table(SyntheticScene())
+    scene.add_box((0.08, 0.06, 0.05), (0.0, 0.0, 0.025), RED, is_target=True)
+    oblique = scene.render(look_at_pose(np.array([0.145, 0.0, 0.45]), np.array([0.0, 0.0, 0.05])))
+    _, oblique_cands = _plan(_noisy(oblique, float(axial_noise_sigma_m(0.42))),
+                             SuctionGraspParams(normal_noise_allowance_sigmas=2.5, **noise))
+    assert passed(oblique_cands).sum() <= 10  # measured: 6, against 561 head-on
+    assert (oblique_cands.code == CANDIDATE_CODES.index('approach_angle')).sum() > 400
+    # no noise model: the same plan, candidate for candidate
+    base = _plan(noisy)[1]
+    other = _plan(noisy, SuctionGraspParams(normal_noise_allowance_sigmas=2.5))[1]
+    np.testing.assert_array_equal(base.code, other.code)
+    np.testing.assert_array_equal(base.quality, other.quality)

@@ -9,7 +9,9 @@ candidates were rejected. Steps (every step vectorized over all candidates; only
 2. **Surface normal** from depth at each candidate: cross product of the central differences of the deprojected points
    ``normal_radius_m`` away (converted to pixels at the candidate's depth) along the image rows and columns; all four
    neighbours must be target pixels with valid depth (else ``no_normal``). The normal, flipped to point away from the
-   camera, must lie within ``max_normal_angle_deg`` (psi = 15 deg) of the optical axis (+z), else ``normal_angle``.
+   camera, must lie within ``max_normal_angle_deg`` (psi = 15 deg) of the optical axis (+z), else ``normal_angle``
+   (with a noisy sensor and ``normal_noise_allowance_sigmas`` > 0, within psi plus that many sigma of the normal's own
+   angular noise: the test then only prefilters, and the ring's axis in step 3 decides).
 3. **Ring planarity**: ``ring_points`` points on a circle of the cup's diameter (``cup_diameter_m``, 15 mm as in
    Dex-Net 3.0's dataset) in the tangent plane at the contact are projected into the image; the surface points under
    them (depth at the nearest pixel) form the ring the cup seals on. Every ring pixel must be a target pixel with valid
@@ -75,6 +77,9 @@ WORKCELL_GROW_M = WORKCELL_SPACING_M * np.sqrt(0.5)
 MAP_REJECTIONS = ('approach_blocked_workcell', 'approach_blocked_occupied', 'approach_blocked_unknown',
                   'approach_blocked_no_return', 'lift_blocked_workcell', 'lift_blocked_occupied',
                   'lift_blocked_unknown', 'lift_blocked_no_return')  # step 5, in this order
+# the widest a noise allowance takes the pixel normal's test (deg): the ring is laid in the tangent plane of that
+# normal, and beyond this its projection into the image stretches too far from the cup's circle to mean anything
+NORMAL_PREFILTER_CAP_DEG = 45.0
 REJECTION_REASONS = ('no_normal', 'normal_angle', 'ring_off_target', 'approach_angle', 'low_quality', 'collision',
                      *MAP_REJECTIONS, 'outranked')
 _NO_RETURN_REJECTIONS = ('approach_blocked_no_return', 'lift_blocked_no_return')
@@ -322,6 +327,13 @@ class SuctionGraspParams:
                                                   "2012: 1.9 mm/m^2)", low=0.0)
     depth_noise_z0_m: float = param(0.4, 'the depth where that noise is smallest (m; Nguyen et al. 2012: 0.4 m)',
                                     low=0.0)
+    normal_noise_allowance_sigmas: float = param(0.0, "with a noisy sensor (depth_noise_base_m, ...): the pixel "
+                                                      "normal's test widens psi by this many sigma of that "
+                                                      "normal's angular noise (the central differences' axial "
+                                                      "noise over their baseline, per candidate; at most "
+                                                      f"{NORMAL_PREFILTER_CAP_DEG:g} deg); the ring's fitted "
+                                                      "axis, ~5x less noisy, still has to lie within psi. 0 = the "
+                                                      "pixel normal within psi, as with exact depth", low=0.0)
     depth_smoothing_px: int = param(0, "half-width of the box mean the target's depth is smoothed with before the "
                                        'normals and the ring fit (px; over valid target pixels only); 0 = off (exact '
                                        'depth). With the simulated structured-light sensor 2 passed more grasps '
@@ -1407,14 +1419,26 @@ class SuctionGraspPlanner:
         normal *= np.where(normal[:, 2] < 0, -1.0, 1.0)[:, None]
         normal_angle = _angle_deg(normal[:, 2])
         code[~has_normal] = CANDIDATE_CODES.index('no_normal')
-        code[has_normal & (normal_angle > p.max_normal_angle_deg)] = CANDIDATE_CODES.index('normal_angle')
+        normal_limit_deg = np.full(n, p.max_normal_angle_deg)
+        noisy = p.depth_noise_base_m > 0.0 or p.depth_noise_quad_m_per_m2 > 0.0
+        if noisy and p.normal_noise_allowance_sigmas > 0.0:
+            # each difference's z carries sqrt(2) sigma_z over a baseline of 2 k pixels at depth z: its slope, and
+            # so the normal's tilt per image axis, errs by ~sqrt(2) sigma_z / baseline (~13 deg for 1.3 mm over
+            # 8 mm), as much as psi itself, so a psi test on it turns away surfaces that face the camera; the ring
+            # fit (32 points over the cup's 15 mm) decides the approach angle
+            sigma = axial_noise_sigma_m(z, p.depth_noise_base_m, p.depth_noise_quad_m_per_m2, p.depth_noise_z0_m)
+            baseline_m = 2.0 * k * z / fx
+            tilt_sigma_deg = np.degrees(np.arctan(np.sqrt(2.0) * sigma / baseline_m))
+            normal_limit_deg = np.minimum(normal_limit_deg + p.normal_noise_allowance_sigmas * tilt_sigma_deg,
+                                          max(NORMAL_PREFILTER_CAP_DEG, p.max_normal_angle_deg))
+        code[has_normal & (normal_angle > normal_limit_deg)] = CANDIDATE_CODES.index('normal_angle')
 
         # --- 3. ring planarity ------------------------------------------------------------------------------
         live = np.flatnonzero(code < 0)
         if live.size:
             nl = normal[live]
             ref = np.zeros_like(nl)
-            ref[:, 0] = 1.0  # camera x: never parallel to a normal within psi of +z
+            ref[:, 0] = 1.0  # camera x: never parallel to a normal within psi (or the noise cap) of +z
             e1 = ref - (ref * nl).sum(axis=1, keepdims=True) * nl
             e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
             e2 = np.cross(nl, e1)
