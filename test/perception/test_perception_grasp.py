@@ -471,8 +471,9 @@ def test_perception_grasp_noise_allowance_widens_only_the_pixel_normals_prefilte
     noise = {k: v for k, v in NOISY_SENSOR_GRASP_PARAMS.items() if k.startswith('depth_noise')}
     passed = lambda c: np.isin(c.code, [CANDIDATE_CODES.index(k) for k in ('chosen', 'outranked')])
     noisy = _noisy(box_frame, float(axial_noise_sigma_m(0.42)))
-    plain, plain_cands = _plan(noisy, SuctionGraspParams(**noise))
-    wide, wide_cands = _plan(noisy, SuctionGraspParams(normal_noise_allowance_sigmas=2.5, **noise))
+    plain, plain_cands = _plan(noisy, SuctionGraspParams(normal_noise_allowance_sigmas=0.0, **noise))
+    wide, wide_cands = _plan(noisy, SuctionGraspParams(**noise))  # the default: 2.5 sigma
+    assert SuctionGraspParams().normal_noise_allowance_sigmas == 2.5
     assert plain.status == wide.status == 'ok'
     assert passed(wide_cands).sum() > 1.8 * passed(plain_cands).sum()  # measured: 561 against 250
     assert (wide_cands.code == CANDIDATE_CODES.index('normal_angle')).sum() < 50
@@ -487,11 +488,11 @@ def test_perception_grasp_noise_allowance_widens_only_the_pixel_normals_prefilte
     scene.add_box((0.08, 0.06, 0.05), (0.0, 0.0, 0.025), RED, is_target=True)
     oblique = scene.render(look_at_pose(np.array([0.145, 0.0, 0.45]), np.array([0.0, 0.0, 0.05])))
     _, oblique_cands = _plan(_noisy(oblique, float(axial_noise_sigma_m(0.42))),
-                             SuctionGraspParams(normal_noise_allowance_sigmas=2.5, **noise))
+                             SuctionGraspParams(**noise))
     assert passed(oblique_cands).sum() <= 10  # measured: 6, against 561 head-on
     assert (oblique_cands.code == CANDIDATE_CODES.index('approach_angle')).sum() > 400
     # no noise model: the same plan, candidate for candidate
-    base = _plan(noisy)[1]
-    other = _plan(noisy, SuctionGraspParams(normal_noise_allowance_sigmas=2.5))[1]
+    base = _plan(noisy, SuctionGraspParams(normal_noise_allowance_sigmas=0.0))[1]
+    other = _plan(noisy)[1]
     np.testing.assert_array_equal(base.code, other.code)
     np.testing.assert_array_equal(base.quality, other.quality)

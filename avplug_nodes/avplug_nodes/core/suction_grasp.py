@@ -10,8 +10,8 @@ candidates were rejected. Steps (every step vectorized over all candidates; only
    ``normal_radius_m`` away (converted to pixels at the candidate's depth) along the image rows and columns; all four
    neighbours must be target pixels with valid depth (else ``no_normal``). The normal, flipped to point away from the
    camera, must lie within ``max_normal_angle_deg`` (psi = 15 deg) of the optical axis (+z), else ``normal_angle``
-   (with a noisy sensor and ``normal_noise_allowance_sigmas`` > 0, within psi plus that many sigma of the normal's own
-   angular noise: the test then only prefilters, and the ring's axis in step 3 decides).
+   (with a noisy sensor, within psi plus ``normal_noise_allowance_sigmas`` = 2.5 sigma of the normal's own angular
+   noise, ~13 deg per image axis at 1.3 mm: the test then only prefilters, and the ring's axis in step 3 decides).
 3. **Ring planarity**: ``ring_points`` points on a circle of the cup's diameter (``cup_diameter_m``, 15 mm as in
    Dex-Net 3.0's dataset) in the tangent plane at the contact are projected into the image; the surface points under
    them (depth at the nearest pixel) form the ring the cup seals on. Every ring pixel must be a target pixel with valid
@@ -327,13 +327,16 @@ class SuctionGraspParams:
                                                   "2012: 1.9 mm/m^2)", low=0.0)
     depth_noise_z0_m: float = param(0.4, 'the depth where that noise is smallest (m; Nguyen et al. 2012: 0.4 m)',
                                     low=0.0)
-    normal_noise_allowance_sigmas: float = param(0.0, "with a noisy sensor (depth_noise_base_m, ...): the pixel "
+    normal_noise_allowance_sigmas: float = param(2.5, "with a noisy sensor (depth_noise_base_m, ...): the pixel "
                                                       "normal's test widens psi by this many sigma of that "
                                                       "normal's angular noise (the central differences' axial "
                                                       "noise over their baseline, per candidate; at most "
                                                       f"{NORMAL_PREFILTER_CAP_DEG:g} deg); the ring's fitted "
-                                                      "axis, ~5x less noisy, still has to lie within psi. 0 = the "
-                                                      "pixel normal within psi, as with exact depth", low=0.0)
+                                                      "axis, ~5x less noisy, still has to lie within psi. "
+                                                      "Measured with the simulated structured-light sensor: "
+                                                      "fewer steps and more extractions than 0 "
+                                                      "(docs/MEASUREMENTS.md). 0 = the pixel normal within psi; "
+                                                      "exact depth (no noise model) is never widened", low=0.0)
     depth_smoothing_px: int = param(0, "half-width of the box mean the target's depth is smoothed with before the "
                                        'normals and the ring fit (px; over valid target pixels only); 0 = off (exact '
                                        'depth). With the simulated structured-light sensor 2 passed more grasps '
