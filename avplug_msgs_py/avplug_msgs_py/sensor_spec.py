@@ -10,7 +10,8 @@ from here. ``NOISY_SENSOR_GRASP_PARAMS`` are the robot-side grasp planner's sett
 * ``sensor_near_m``: the near limit; a surface nearer returns nothing, so large holes may hide an obstacle.
 * ``depth_noise_base_m``, ``depth_noise_quad_m_per_m2``: the axial noise sigma_z(z) (``axial_noise_sigma_m``), which
   the planner discounts from the cup ring's plane-fit residual (the noise alone is ~1.1 mm there, more than the
-  1 mm of q = 0.75).
+  1 mm of q = 0.75) and by whose share in the pixel normals it widens their psi prefilter
+  (``normal_noise_allowance_sigmas``: ~13 deg of tilt per image axis at 1.3 mm, as much as psi).
 
 The structured-light geometry (``sim_bridge.sensing.SensingParams`` cites the sources): the projector sits
 ``PRIMESENSE_BASELINE_M`` from the depth camera along its +x axis (``PRIMESENSE_PROJECTOR_SIDE``), so a projector
