@@ -78,7 +78,8 @@ MAP_REJECTIONS = ('approach_blocked_workcell', 'approach_blocked_occupied', 'app
                   'approach_blocked_no_return', 'lift_blocked_workcell', 'lift_blocked_occupied',
                   'lift_blocked_unknown', 'lift_blocked_no_return')  # step 5, in this order
 # the widest a noise allowance takes the pixel normal's test (deg): the ring is laid in the tangent plane of that
-# normal, and beyond this its projection into the image stretches too far from the cup's circle to mean anything
+# normal, so a normal this far from a surface that faces the camera stretches the ring's footprint on it by up to
+# 1 / cos(45 deg) = 1.4x along one axis
 NORMAL_PREFILTER_CAP_DEG = 45.0
 REJECTION_REASONS = ('no_normal', 'normal_angle', 'ring_off_target', 'approach_angle', 'low_quality', 'collision',
                      *MAP_REJECTIONS, 'outranked')
