@@ -4,6 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from avplug_msgs_py.sensor_spec import NGUYEN_AXIAL_BASE_M, NGUYEN_AXIAL_QUAD_M_PER_M2, NGUYEN_AXIAL_Z0_M
 from avplug_nodes.core.sphere import look_at_pose
 from avplug_nodes.core.suction_grasp import (CANDIDATE_CODES, SuctionGraspParams, SuctionGraspPlanner,
                                              grasp_pose_matrix)
@@ -11,6 +12,9 @@ from avplug_nodes.core.types import RGBDFrame
 from sim_bridge.bench.grasp_bench import SyntheticScene, tabletop_scene
 
 RED = (200, 25, 30)
+# the structured-light sensor's axial noise model (Nguyen et al. 2012), as the planner is told it
+SENSOR_NOISE = dict(depth_noise_base_m=NGUYEN_AXIAL_BASE_M, depth_noise_quad_m_per_m2=NGUYEN_AXIAL_QUAD_M_PER_M2,
+                    depth_noise_z0_m=NGUYEN_AXIAL_Z0_M)
 GREY = (150, 150, 140)
 
 
@@ -37,12 +41,22 @@ def _rotation_with_z(z) -> np.ndarray:
     return np.stack([x, np.cross(z, x), z], axis=1)
 
 
-@pytest.fixture(scope='module')
-def box_frame() -> RGBDFrame:
-    """A red 80 x 60 x 50 mm box on the table seen from 10 deg off vertical: top face and the +x side visible."""
+def _passed(cands) -> np.ndarray:
+    """(M,) bool: the candidates that passed every test (the chosen one and those it outranked)."""
+    return np.isin(cands.code, [CANDIDATE_CODES.index(k) for k in ('chosen', 'outranked')])
+
+
+def _box_seen_from(camera_m) -> RGBDFrame:
+    """A red 80 x 60 x 50 mm box on the table, seen from ``camera_m`` looking at the centre of its top face."""
     scene = _table(SyntheticScene())
     scene.add_box((0.08, 0.06, 0.05), (0.0, 0.0, 0.025), RED, is_target=True)
-    return scene.render(look_at_pose(np.array([0.07, 0.0, 0.45]), np.array([0.0, 0.0, 0.05])))
+    return scene.render(look_at_pose(np.array(camera_m, dtype=float), np.array([0.0, 0.0, 0.05])))
+
+
+@pytest.fixture(scope='module')
+def box_frame() -> RGBDFrame:
+    """The box seen from 10 deg off vertical: top face and the +x side visible."""
+    return _box_seen_from([0.07, 0.0, 0.45])
 
 
 def test_perception_grasp_box_picks_the_flat_face_over_the_edge(box_frame):
@@ -381,8 +395,7 @@ def test_perception_grasp_depth_smoothing_reads_a_noisy_face_as_flat(box_frame):
     assert smoothed.status == 'ok' and smoothed.best.quality >= 0.9
     g = smoothed.best
     assert abs(g.contact_world[2] - 0.05) < 1.5e-3 and _angle_deg(g.approach_world, [0.0, 0.0, -1.0]) < 3.0
-    passed = lambda c: int(np.isin(c.code, [CANDIDATE_CODES.index(k) for k in ('chosen', 'outranked')]).sum())
-    assert passed(cands) > 5 * max(passed(raw_cands), 1)
+    assert _passed(cands).sum() > 5 * max(_passed(raw_cands).sum(), 1)
     assert raw.status != 'ok' or raw.best.quality < smoothed.best.quality
     # exact depth: smoothing over the face changes nothing that matters (a flat face stays flat)
     exact, _ = _plan(box_frame, SuctionGraspParams(depth_smoothing_px=2))
@@ -412,23 +425,20 @@ def test_perception_grasp_discounts_the_sensors_axial_noise_from_the_ring_residu
     ring residual ~1.1 mm, below q = 0.75 by itself. Told its sensor's noise (``depth_noise_*``), the planner finds
     the face again and approaches straight into it. On exact depth the
     discount only raises q, and no ring that was far from planar (q <= 0.5: across the box's edges) passes with it."""
-    from avplug_msgs_py.sensor_spec import (NGUYEN_AXIAL_BASE_M, NGUYEN_AXIAL_QUAD_M_PER_M2, NGUYEN_AXIAL_Z0_M,
-                                            axial_noise_sigma_m)
+    from avplug_msgs_py.sensor_spec import axial_noise_sigma_m
     from sim_bridge.sensing import SensingParams
 
     assert axial_noise_sigma_m(0.5) == pytest.approx(0.0012 + 0.0019 * 0.01)
     sim = SensingParams()  # the simulator's noise model and the planner's discount read the same constants
     assert (sim.axial_base_m, sim.axial_quad_m_per_m2, sim.axial_z0_m) == (
         NGUYEN_AXIAL_BASE_M, NGUYEN_AXIAL_QUAD_M_PER_M2, NGUYEN_AXIAL_Z0_M)
-    discount = dict(depth_noise_base_m=NGUYEN_AXIAL_BASE_M, depth_noise_quad_m_per_m2=NGUYEN_AXIAL_QUAD_M_PER_M2,
-                    depth_noise_z0_m=NGUYEN_AXIAL_Z0_M)
+    discount = dict(SENSOR_NOISE, normal_noise_allowance_sigmas=0.0)  # the discount alone, not the allowance
     noisy = _noisy(box_frame, float(axial_noise_sigma_m(0.42)))
-    passed = lambda c: int(np.isin(c.code, [CANDIDATE_CODES.index(k) for k in ('chosen', 'outranked')]).sum())
     raw, raw_cands = _plan(noisy)
     told, cands = _plan(noisy, SuctionGraspParams(**discount))
     assert told.status == 'ok' and told.best.quality >= 0.75
     assert _angle_deg(told.best.approach_world, [0.0, 0.0, -1.0]) < 5.0
-    assert passed(cands) > 3 * max(passed(raw_cands), 1)  # measured: 250 against 57 of 1,000
+    assert _passed(cands).sum() > 3 * max(_passed(raw_cands).sum(), 1)  # measured: 250 against 57 of 1,000
     exact, exact_cands = _plan(box_frame)
     exact_told, told_cands = _plan(box_frame, SuctionGraspParams(**discount))  # same candidates: same normals
     q0, q1 = exact_cands.quality, told_cands.quality
@@ -444,10 +454,7 @@ def test_perception_grasp_smoothed_depth_discounts_only_the_noise_the_mean_leave
     the ring's residual is sigma^2 / n, not the raw sensor's sigma^2 (1.4 mm^2 at 0.4 m, more than q = 0.75's whole
     1 mm^2 budget). On exact depth the discount may then lift a ring's q by a hair only: a ring across the box's
     edge (q 0.3-0.7 without the discount) stays where it was instead of reading as flat."""
-    from avplug_msgs_py.sensor_spec import NGUYEN_AXIAL_BASE_M, NGUYEN_AXIAL_QUAD_M_PER_M2, NGUYEN_AXIAL_Z0_M
-
-    discount = dict(depth_noise_base_m=NGUYEN_AXIAL_BASE_M, depth_noise_quad_m_per_m2=NGUYEN_AXIAL_QUAD_M_PER_M2,
-                    depth_noise_z0_m=NGUYEN_AXIAL_Z0_M)
+    discount = dict(SENSOR_NOISE, normal_noise_allowance_sigmas=0.0)  # the discount alone, not the allowance
     _, plain = _plan(box_frame, SuctionGraspParams(depth_smoothing_px=2))
     _, told = _plan(box_frame, SuctionGraspParams(depth_smoothing_px=2, **discount))
     q0, q1 = plain.quality, told.quality
@@ -466,30 +473,26 @@ def test_perception_grasp_noise_allowance_widens_only_the_pixel_normals_prefilte
     ``normal_noise_allowance_sigmas`` widens that prefilter by the normal's own noise; the ring's fitted axis still
     has to lie within psi, so a face seen from 20 deg off its normal passes no more than a few rings and no ring
     whose axis is off psi. Without a noise model the option changes nothing."""
-    from avplug_msgs_py.sensor_spec import NOISY_SENSOR_GRASP_PARAMS, axial_noise_sigma_m
+    from avplug_msgs_py.sensor_spec import axial_noise_sigma_m
 
-    noise = {k: v for k, v in NOISY_SENSOR_GRASP_PARAMS.items() if k.startswith('depth_noise')}
-    passed = lambda c: np.isin(c.code, [CANDIDATE_CODES.index(k) for k in ('chosen', 'outranked')])
     noisy = _noisy(box_frame, float(axial_noise_sigma_m(0.42)))
-    plain, plain_cands = _plan(noisy, SuctionGraspParams(normal_noise_allowance_sigmas=0.0, **noise))
-    wide, wide_cands = _plan(noisy, SuctionGraspParams(**noise))  # the default: 2.5 sigma
+    plain, plain_cands = _plan(noisy, SuctionGraspParams(normal_noise_allowance_sigmas=0.0, **SENSOR_NOISE))
+    wide, wide_cands = _plan(noisy, SuctionGraspParams(**SENSOR_NOISE))  # the default: 2.5 sigma
     assert SuctionGraspParams().normal_noise_allowance_sigmas == 2.5
     assert plain.status == wide.status == 'ok'
-    assert passed(wide_cands).sum() > 1.8 * passed(plain_cands).sum()  # measured: 561 against 250
+    assert _passed(wide_cands).sum() > 1.8 * _passed(plain_cands).sum()  # measured: 561 against 250
     assert (wide_cands.code == CANDIDATE_CODES.index('normal_angle')).sum() < 50
     assert _angle_deg(wide.best.approach_world, [0.0, 0.0, -1.0]) < 6.0  # straight into the top face
     optical_axis = box_frame.T_world_camera[:3, 2]
     for cands in (plain_cands, wide_cands):
-        ok = passed(cands)
+        ok = _passed(cands)
         cos = cands.approaches_world[ok] @ optical_axis
         assert np.all(np.degrees(np.arccos(np.clip(cos, -1, 1))) <= 15.0 + 1e-9)
     # the face 20 deg off the optical axis: the ring's axis still decides
-    scene = _table(SyntheticScene())
-    scene.add_box((0.08, 0.06, 0.05), (0.0, 0.0, 0.025), RED, is_target=True)
-    oblique = scene.render(look_at_pose(np.array([0.145, 0.0, 0.45]), np.array([0.0, 0.0, 0.05])))
+    oblique = _box_seen_from([0.145, 0.0, 0.45])
     _, oblique_cands = _plan(_noisy(oblique, float(axial_noise_sigma_m(0.42))),
-                             SuctionGraspParams(**noise))
-    assert passed(oblique_cands).sum() <= 10  # measured: 6, against 561 head-on
+                             SuctionGraspParams(**SENSOR_NOISE))
+    assert _passed(oblique_cands).sum() <= 10  # measured: 6, against 561 head-on
     assert (oblique_cands.code == CANDIDATE_CODES.index('approach_angle')).sum() > 400
     # no noise model: the same plan, candidate for candidate
     base = _plan(noisy, SuctionGraspParams(normal_noise_allowance_sigmas=0.0))[1]

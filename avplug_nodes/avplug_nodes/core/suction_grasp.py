@@ -1423,8 +1423,8 @@ class SuctionGraspPlanner:
         normal *= np.where(normal[:, 2] < 0, -1.0, 1.0)[:, None]
         normal_angle = _angle_deg(normal[:, 2])
         code[~has_normal] = CANDIDATE_CODES.index('no_normal')
-        normal_limit_deg = np.full(n, p.max_normal_angle_deg)
-        noisy = p.depth_noise_base_m > 0.0 or p.depth_noise_quad_m_per_m2 > 0.0
+        normal_limit_deg = p.max_normal_angle_deg  # per candidate (an array) once the noise widens it
+        noisy = p.depth_noise_base_m > 0.0 or p.depth_noise_quad_m_per_m2 > 0.0  # the sensor has a noise model
         if noisy and p.normal_noise_allowance_sigmas > 0.0:
             # each difference's z carries sqrt(2) sigma_z over a baseline of 2 k pixels at depth z: its slope, and
             # so the normal's tilt per image axis, errs by ~sqrt(2) sigma_z / baseline (~13 deg for 1.3 mm over
@@ -1466,7 +1466,7 @@ class SuctionGraspPlanner:
             axis = evecs[:, :, 0]
             axis *= np.where(axis[:, 2] < 0, -1.0, 1.0)[:, None]
             residual_var = np.maximum(evals[:, 0], 0.0)
-            if p.depth_noise_base_m > 0.0 or p.depth_noise_quad_m_per_m2 > 0.0:
+            if noisy:
                 # a least-squares plane through R noisy points keeps (R - 3) / R of the noise variance sigma^2 in
                 # its mean squared residual: what is left beyond that is the surface's own deviation
                 sigma = axial_noise_sigma_m(S[:, :, 2].mean(axis=1), p.depth_noise_base_m,
