@@ -347,6 +347,31 @@ def test_perception_grasp_blocked_sweep_equals_every_point_tested():
     assert agree == 300 and 30 < touched < 270  # both answers occur
 
 
+@pytest.mark.parametrize('spread_m', [0.25, 80.0])  # a compact cloud (counting sort) and a far outlier (merge sort)
+def test_perception_grasp_point_blocks_layout(spread_m):
+    """``PointBlocks.build`` lays points out as its docstring says, on both of its sort paths: grouped by the cell
+    of a ``block_m`` grid, cells in row-major order, points in their given order within a cell, each block's centre
+    its cell's centre and the radius the farthest point's distance from its centre (the numpy statement below)."""
+    from avplug_nodes.core.suction_grasp import PointBlocks
+
+    rng = np.random.default_rng(11)
+    for trial in range(20):
+        pts = rng.uniform(-0.25, 0.25, (int(rng.integers(1, 3000)), 3))
+        pts[0] = rng.uniform(-spread_m, spread_m, 3)
+        block_m = float(rng.choice([0.01, 0.02, 0.04]))
+        blocks = PointBlocks.build(pts, block_m)
+        cell = np.floor(pts / block_m).astype(np.int64)
+        order = np.lexsort(cell.T[::-1])  # row-major cells; lexsort is stable: given order within a cell
+        assert np.array_equal(blocks.points, pts[order]), trial
+        first = np.flatnonzero(np.r_[True, np.any(np.diff(cell[order], axis=0) != 0, axis=1)])
+        assert np.array_equal(blocks.starts, np.r_[first, len(pts)]), trial
+        assert np.array_equal(blocks.centres, (cell[order][first] + 0.5) * block_m), trial
+        centre_of_point = np.repeat(blocks.centres, np.diff(blocks.starts), axis=0)
+        assert blocks.radius_m == np.linalg.norm(blocks.points - centre_of_point, axis=1).max(), trial
+    empty = PointBlocks.build(np.zeros((0, 3)))
+    assert empty.points.shape == (0, 3) and empty.starts.tolist() == [0] and empty.radius_m == 0.0
+
+
 
 def test_perception_grasp_approaches_touch_equals_one_sweep_per_contact():
     """``approaches_touch`` (K approaches in one kernel call, the view planner's tool test) answers, approach by

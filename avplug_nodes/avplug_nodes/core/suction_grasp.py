@@ -220,6 +220,86 @@ def _block_culling_shapes(shapes: np.ndarray, blocks: 'PointBlocks') -> np.ndarr
     return inflated
 
 
+@numba.njit(cache=True)
+def _block_points(pts: np.ndarray, block_m: float) -> tuple:
+    """``PointBlocks.build``'s work on (N >= 1, 3) float64 points: (points sorted by cell, (B + 1,) starts, (B, 3)
+    cell centres, radius). Cells are keyed row-major from the lowest cell; a counting sort (stable, O(N + cells))
+    scatters the points unless the cells' bounding grid is much larger than N, where a stable merge sort orders
+    them (the same order either way)."""
+    n = pts.shape[0]
+    lo = np.full(3, np.iinfo(np.int64).max, dtype=np.int64)
+    hi = np.full(3, np.iinfo(np.int64).min, dtype=np.int64)
+    for i in range(n):
+        for a in range(3):
+            c = np.int64(np.floor(pts[i, a] / block_m))
+            lo[a] = min(lo[a], c)
+            hi[a] = max(hi[a], c)
+    d1 = hi[1] - lo[1] + 1
+    d2 = hi[2] - lo[2] + 1
+    n_keys = (hi[0] - lo[0] + 1) * d1 * d2
+    key = np.empty(n, dtype=np.int64)
+    radius = 0.0
+    for i in range(n):
+        c0 = np.floor(pts[i, 0] / block_m)
+        c1 = np.floor(pts[i, 1] / block_m)
+        c2 = np.floor(pts[i, 2] / block_m)
+        key[i] = ((np.int64(c0) - lo[0]) * d1 + (np.int64(c1) - lo[1])) * d2 + (np.int64(c2) - lo[2])
+        e0 = pts[i, 0] - (c0 + 0.5) * block_m
+        e1 = pts[i, 1] - (c1 + 0.5) * block_m
+        e2 = pts[i, 2] - (c2 + 0.5) * block_m
+        radius = max(radius, np.sqrt(e0 * e0 + e1 * e1 + e2 * e2))
+    sorted_pts = np.empty((n, 3))
+    if n_keys <= 4 * n + 1_000_000:
+        pos = np.zeros(n_keys + 1, dtype=np.int64)
+        for i in range(n):
+            pos[key[i] + 1] += 1
+        n_blocks = 0
+        for k in range(n_keys):
+            if pos[k + 1] > 0:
+                n_blocks += 1
+            pos[k + 1] += pos[k]
+        starts = np.empty(n_blocks + 1, dtype=np.int64)
+        used = np.empty(n_blocks, dtype=np.int64)
+        b = 0
+        for k in range(n_keys):
+            if pos[k + 1] > pos[k]:
+                starts[b] = pos[k]
+                used[b] = k
+                b += 1
+        for i in range(n):
+            j = pos[key[i]]
+            sorted_pts[j, 0] = pts[i, 0]
+            sorted_pts[j, 1] = pts[i, 1]
+            sorted_pts[j, 2] = pts[i, 2]
+            pos[key[i]] = j + 1
+    else:
+        order = np.argsort(key, kind='mergesort')
+        n_blocks = 1
+        for j in range(1, n):
+            if key[order[j]] != key[order[j - 1]]:
+                n_blocks += 1
+        starts = np.empty(n_blocks + 1, dtype=np.int64)
+        used = np.empty(n_blocks, dtype=np.int64)
+        b = -1
+        for j in range(n):
+            i = order[j]
+            if j == 0 or key[i] != key[order[j - 1]]:
+                b += 1
+                starts[b] = j
+                used[b] = key[i]
+            sorted_pts[j, 0] = pts[i, 0]
+            sorted_pts[j, 1] = pts[i, 1]
+            sorted_pts[j, 2] = pts[i, 2]
+    starts[n_blocks] = n
+    centres = np.empty((n_blocks, 3))
+    for b in range(n_blocks):
+        k = used[b]
+        centres[b, 0] = (k // (d1 * d2) + lo[0] + 0.5) * block_m
+        centres[b, 1] = ((k // d2) % d1 + lo[1] + 0.5) * block_m
+        centres[b, 2] = (k % d2 + lo[2] + 0.5) * block_m
+    return sorted_pts, starts, centres, radius
+
+
 def tool_axes(approaches: np.ndarray, x_ref: np.ndarray) -> np.ndarray:
     """(M, 3, 3) tool axes (columns x, y, z) of M approaches (any frame): z = the unit approach, x = ``x_ref`` (the
     camera's +x in that frame) made perpendicular to it, y = z x x."""
@@ -242,23 +322,14 @@ class PointBlocks:
     @staticmethod
     def build(points: np.ndarray, block_m: float = 0.02) -> 'PointBlocks':
         """Blocks = the cells of a ``block_m`` grid; centre = the cell's centre, radius = the farthest point's
-        distance from its cell centre (at most ``block_m`` * sqrt(3) / 2)."""
-        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        distance from its cell centre (at most ``block_m`` * sqrt(3) / 2). Points keep their given order within a
+        block; blocks come in the row-major order of their cell (``_block_points``: one compiled pass and a
+        counting sort, since a realistic frame's no-return rays give ~10^6 points per plan)."""
+        pts = np.ascontiguousarray(np.asarray(points, dtype=np.float64).reshape(-1, 3))
         if len(pts) == 0:
             return PointBlocks(pts.copy(), np.zeros(1, np.int64), np.zeros((0, 3)), 0.0)
-        cell = np.floor(pts / block_m).astype(np.int64)
-        cell -= cell.min(axis=0)
-        dims = cell.max(axis=0) + 1
-        key = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]  # one int per cell: a 1-D sort, not rows
-        order = np.argsort(key, kind='stable')
-        sorted_key = key[order]
-        first = np.flatnonzero(np.r_[True, sorted_key[1:] != sorted_key[:-1]])
-        starts = np.concatenate([first, [len(pts)]]).astype(np.int64)
-        sorted_pts = np.ascontiguousarray(pts[order])
-        centres = (np.floor(sorted_pts[first] / block_m) + 0.5) * block_m
-        counts = np.diff(starts)
-        radius = float(np.linalg.norm(sorted_pts - np.repeat(centres, counts, axis=0), axis=1).max())
-        return PointBlocks(sorted_pts, starts, np.ascontiguousarray(centres), radius)
+        sorted_pts, starts, centres, radius = _block_points(pts, float(block_m))
+        return PointBlocks(sorted_pts, starts, centres, float(radius))
 
     @staticmethod
     def from_voxel_indices(idx: np.ndarray, corner_m: np.ndarray, resolution_m: float, block_voxels: int = 2

@@ -1,10 +1,16 @@
 """`avplug-bench grasp`: suction grasp planning on a 640x480 frame with 1000 candidates.
 
-The frame comes from ``sim_bridge.world.SimWorld`` (tabletop scene, tier, seed; a view from which the planner finds
-a grasp, see ``_frame``) when that module is importable, else from ``SyntheticScene``: a small open3d
+The frame comes from ``sim_bridge.world.SimWorld`` (tabletop scene, tier, seed, ``--target``; a view from which the
+planner finds a grasp, see ``_frame``) when that module is importable, else from ``SyntheticScene``: a small open3d
 RaycastingScene (worksurface, red bulb, distractors) rendered here. The planner is warmed up once (numba compile /
 cache load), then timed ``--repeats`` times on the same frame with the same seed. Last stdout line:
 ``{"plan_ms_median": ..., "candidates": 1000, ...}``.
+
+``--sensing realistic`` times what a robot's planner does with a noisy camera, as the rollouts' ``--sensing
+realistic`` plans: the frame from the structured-light sensor model (noise, quantization, holes; seeded), the HSV
+detector's mask instead of the ground truth, and the planner configured for that sensor
+(``sim_bridge.robot_side.robot_grasp_params``: the near limit, the ring's noise discount, the pixel normals' noise
+allowance), which passes more candidates to the sweeps than exact depth does.
 
 ``SyntheticScene`` is also the renderer of the perception tests: RGB with Lambert + Phong shading (specular
 highlights), depth (optical-frame z, metres, NaN = no return) and the ground-truth target mask.
@@ -22,6 +28,7 @@ import numpy as np
 from avplug_msgs_py.camera_model import CameraIntrinsics
 from avplug_nodes.core.sphere import look_at_pose
 from avplug_nodes.core.types import RGBDFrame
+from sim_bridge.bench.rollouts import DEFAULT_TARGET, TARGETS
 
 DEFAULT_INTRINSICS = CameraIntrinsics(640, 480, 554.3, 554.3, 319.5, 239.5)  # ~60 deg horizontal FOV
 
@@ -142,10 +149,11 @@ MIN_TARGET_PX = 1500  # a frame "shows the target well" from this many target pi
 EARLIER_VIEWS = 3  # views before the timed one whose frames go into the multi-view map (an episode's map)
 
 
-def _frame(args, finds_grasp=None) -> tuple[RGBDFrame, str, list[RGBDFrame]]:
+def _frame(args, finds_grasp=None, detect=None) -> tuple[RGBDFrame, str, list[RGBDFrame]]:
     """(the timed frame, its source, up to ``EARLIER_VIEWS`` frames rendered before it): from SimWorld (tabletop,
-    ``--tier``, ``--seed``), the first of ``VIEWS_TRIED`` seeded views of V that look at the target's centre, show
-    at least ``MIN_TARGET_PX`` target pixels and from which ``finds_grasp(frame)`` holds (the cloud planner finds a
+    ``--tier``, ``--seed``, ``--target``, ``--sensing``), the first of ``VIEWS_TRIED`` seeded views of V that look at
+    the target's centre, show at least ``MIN_TARGET_PX`` target pixels (in ``detect(frame)``'s mask; None: the
+    ground truth) and from which ``finds_grasp(frame)`` holds (the cloud planner finds a
     grasp: then candidates pass the normal-angle test and reach the sweep and lift checks, the work the timing is
     about; a frame where nearly every candidate fails at the angle test times only that); else the view showing
     the most target; else the synthetic open3d frame. The earlier frames are the views tried just before it (the
@@ -154,30 +162,36 @@ def _frame(args, finds_grasp=None) -> tuple[RGBDFrame, str, list[RGBDFrame]]:
         from sim_bridge.world import SceneConfig, SimWorld  # noqa: WPS433 (optional: written in parallel)
     except ImportError:
         SimWorld = None
+    mask_of = detect or (lambda frame: frame.target_mask_gt)
+    if args.sensing != 'ideal' and (SimWorld is None or args.synthetic):
+        raise RuntimeError(f'--sensing {args.sensing} needs the SimWorld frame (sim_bridge.world did not import)')
     if SimWorld is not None and not args.synthetic:
         from avplug_nodes.core.sphere import View
 
-        world = SimWorld(SceneConfig(scene='tabletop', tier=args.tier, seed=args.seed))
+        world = SimWorld(SceneConfig(scene='tabletop', tier=args.tier, seed=args.seed, target=args.target,
+                                     sensing=args.sensing))
         try:
             centre_m = world.target_centre_m()
             rng = np.random.default_rng(args.seed)
-            best, chosen = None, None
+            best, best_visible, chosen = None, 0, None
             rendered: list[RGBDFrame] = []
             for p in world.sphere.sample_positions(rng, VIEWS_TRIED):
                 frame = world.render(View.from_arrays(p, centre_m))
                 rendered.append(frame)
-                visible = int(frame.target_mask_gt.sum())
-                if best is None or visible > int(best.target_mask_gt.sum()):
-                    best = frame
+                visible = int(mask_of(frame).sum())
+                if best is None or visible > best_visible:
+                    best, best_visible = frame, visible
                 if visible >= MIN_TARGET_PX and (finds_grasp is None or finds_grasp(frame)):
                     chosen = frame
                     break
         finally:
             world.close()
-        source = f'SimWorld tabletop tier {args.tier} seed {args.seed}'
+        source = f'SimWorld tabletop tier {args.tier} seed {args.seed}' + (
+            '' if args.target == DEFAULT_TARGET else f' target {args.target}') + (
+            '' if args.sensing == 'ideal' else f' sensing {args.sensing}')
         if chosen is not None:
             return chosen, source, rendered[:-1][-EARLIER_VIEWS:]
-        if best is not None and best.target_mask_gt.any():
+        if best is not None and best_visible > 0:
             print(f'no view of {VIEWS_TRIED} offers a grasp; timing the one that shows the most target',
                   file=sys.stderr)
             return best, source + ' (no grasp from any view tried)', [f for f in rendered if f is not best][
@@ -196,6 +210,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--tier', type=int, default=1, choices=(1, 2, 3), help='SimWorld tier (default 1)')
     parser.add_argument('--seed', type=int, default=0, help='scene and sampling seed (default 0)')
     parser.add_argument('--synthetic', action='store_true', help='use the synthetic open3d frame even if SimWorld exists')
+    parser.add_argument('--target', default=DEFAULT_TARGET, choices=TARGETS,
+                        help=f"the scene's known target (default {DEFAULT_TARGET})")
+    parser.add_argument('--sensing', default='ideal', choices=('ideal', 'realistic'),
+                        help='ideal: exact depth, the ground-truth mask; realistic: the structured-light sensor model, '
+                             'the HSV detector and the planner configured for that sensor (as rollouts --sensing '
+                             'realistic)')
 
 
 def _timed_plans(planner, frame, mask, seed: int, repeats: int, occupancy=None):
@@ -219,18 +239,28 @@ def main(args) -> int:
     from avplug_msgs_py.camera_model import depth_to_world_points
     from avplug_nodes.core.occupancy_map import MapParams, make_map
     from avplug_nodes.core.suction_grasp import SuctionGraspParams, SuctionGraspPlanner
+    from sim_bridge.robot_side import robot_grasp_params, target_detector
 
     if args.candidates < 1 or args.repeats < 1:
         print('avplug-bench grasp: --candidates and --repeats must be >= 1', file=sys.stderr)
         return 2
-    probe = SuctionGraspPlanner(SuctionGraspParams(num_candidates=args.candidates))  # one planner for every view
+    if args.sensing != 'ideal' and args.synthetic:
+        print(f'avplug-bench grasp: --sensing {args.sensing} needs the SimWorld frame, not --synthetic (the synthetic '
+              'frame has no sensor model)', file=sys.stderr)
+        return 2
+    # the planner as the rollouts configure it for this sensor; the 'cloud' cases know no workcell
+    sensor = {k: v for k, v in dataclasses.asdict(robot_grasp_params('tabletop', args.sensing)).items()
+              if k != 'workcell'}
+    cloud_params = SuctionGraspParams(**{**sensor, 'num_candidates': args.candidates})
+    detect = target_detector('hsv' if args.sensing == 'realistic' else 'ground_truth')
+    probe = SuctionGraspPlanner(cloud_params)  # one planner for every view
 
     def finds_grasp(frame) -> bool:
-        return probe.plan(frame.depth_m, frame.target_mask_gt, frame.intrinsics, frame.T_world_camera,
+        return probe.plan(frame.depth_m, detect(frame), frame.intrinsics, frame.T_world_camera,
                           np.random.default_rng(args.seed)).status == 'ok'
 
-    frame, source, earlier = _frame(args, finds_grasp)
-    mask = frame.target_mask_gt
+    frame, source, earlier = _frame(args, finds_grasp, detect)
+    mask = detect(frame)
     h, w = frame.depth_m.shape
     print(f'frame: {source}, {w}x{h}, target pixels {int(mask.sum())}')
     # the cloud alone (the planner as it was), then the cloud + the map of this frame at 1 cm + the workcell
@@ -245,16 +275,16 @@ def main(args) -> int:
     views = make_map(dataclasses.replace(MapParams(), resolution_m=0.01))
     for f in [*earlier, frame]:
         views.insert_scan(depth_to_world_points(f.depth_m, f.intrinsics, f.T_world_camera), f.T_world_camera[:3, 3])
-    grasp = dict(num_candidates=args.candidates, workcell='tabletop')
-    cases = (('cloud', SuctionGraspParams(num_candidates=args.candidates), None, ''),
+    grasp = dict(sensor, num_candidates=args.candidates, workcell='tabletop')
+    cases = (('cloud', cloud_params, None, ''),
              ('cloud+map+workcell', SuctionGraspParams(**grasp), occ, '_map'),
              ('cloud+map+workcell, map_exact_where_unseen off',
-              SuctionGraspParams(**grasp, map_exact_where_unseen=False), occ, '_map_unseen_off'),
+              SuctionGraspParams(**{**grasp, 'map_exact_where_unseen': False}), occ, '_map_unseen_off'),
              (f'cloud+map of {len(earlier) + 1} views+workcell', SuctionGraspParams(**grasp), views, '_map_views'),
              (f'cloud+map of {len(earlier) + 1} views+workcell, map_see_through off',
-              SuctionGraspParams(**grasp, map_see_through=False), views, '_map_views_see_through_off'))
-    out = {'candidates': args.candidates, 'frame': source, 'width': w, 'height': h, 'repeats': args.repeats,
-           'map_views': len(earlier) + 1}
+              SuctionGraspParams(**{**grasp, 'map_see_through': False}), views, '_map_views_see_through_off'))
+    out = {'candidates': args.candidates, 'frame': source, 'sensing': args.sensing, 'target': args.target,
+           'width': w, 'height': h, 'repeats': args.repeats, 'map_views': len(earlier) + 1}
     for name, params, occupancy, key in cases:
         result, times_ms = _timed_plans(SuctionGraspPlanner(params), frame, mask, args.seed, args.repeats, occupancy)
         med = float(np.median(times_ms))
