@@ -1,12 +1,12 @@
 """Compile the numba kernels once, into the on-disk cache every later process loads them from.
 
-The kernels (``avplug_nodes.core.occupancy_map``, ``avplug_nodes.core.suction_grasp``, ``sim_bridge.camera``,
-``sim_bridge.sensing``) are ``@numba.njit(cache=True)``: the first process that calls one compiles it and writes it to
-the cache (``$NUMBA_CACHE_DIR``; ``ros_ws/run_graph.sh`` and the test suite use ``<repo>/.numba_cache``). On a fresh
-checkout every process that starts before the cache is written compiles for itself: a graph episode costs 26 CPU-s
-cold against 15 warm on this machine (``run_graph.sh`` with an empty ``NUMBA_CACHE_DIR``, 2026-12-18), and the suite
-starts dozens of such processes at once. ``scripts/bootstrap.sh`` runs this module after installing the packages, a
-build step like byte-compilation.
+The kernels (``avplug_nodes.core.occupancy_map``, ``avplug_nodes.core.suction_grasp``,
+``avplug_nodes.core.workcell``, ``sim_bridge.camera``, ``sim_bridge.sensing``) are ``@numba.njit(cache=True)``: the
+first process that calls one compiles it and writes it to the cache (``$NUMBA_CACHE_DIR``; ``ros_ws/run_graph.sh``
+and the test suite use ``<repo>/.numba_cache``). On a fresh checkout every process that starts before the cache is
+written compiles for itself: a graph episode costs 26 CPU-s cold against 15 warm on this machine (``run_graph.sh``
+with an empty ``NUMBA_CACHE_DIR``, 2026-12-18), and the suite starts dozens of such processes at once.
+``scripts/bootstrap.sh`` runs this module after installing the packages, a build step like byte-compilation.
 
 What it runs: short in-process episodes with the ideal sensor (the robot-side planarity grasp planner with its map
 checks, the HSV detector, the map, the renderer) on the tabletop and on the counter (whose cabinet blocks sweeps, the
@@ -28,8 +28,8 @@ import time
 WARM_EPISODES = (('tabletop', 'ideal', 'floating'), ('counter', 'ideal', 'floating'),
                  ('tabletop', 'realistic', 'fetch'))
 # the modules whose @numba.njit(cache=True) kernels the nodes, the benchmark and the suite call
-KERNEL_MODULES = ('avplug_nodes.core.occupancy_map', 'avplug_nodes.core.suction_grasp', 'sim_bridge.camera',
-                  'sim_bridge.sensing')
+KERNEL_MODULES = ('avplug_nodes.core.occupancy_map', 'avplug_nodes.core.suction_grasp', 'avplug_nodes.core.workcell',
+                  'sim_bridge.camera', 'sim_bridge.sensing')
 WARM_MAX_STEPS = 3  # every kernel runs within the first steps (uncompiled_kernels checks); more only repeat them
 
 

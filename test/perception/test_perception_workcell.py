@@ -99,3 +99,48 @@ def test_workcell_samples_grown_by_half_their_diagonal_miss_no_touch_of_the_face
         missed_raw += hit and not raw
         missed_grown += hit and not grown
     assert touched > 50 and missed_raw > 0 and missed_grown == 0
+
+
+def _first_hit_numpy(name: str, origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The slab test written box by box over all rays with numpy (the statement ``workcell.first_hit`` compiles)."""
+    from avplug_nodes.core.workcell import workcell_boxes
+
+    d = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
+    o = np.broadcast_to(np.asarray(origins, dtype=np.float64), d.shape)
+    best, normal, rows = np.full(len(d), np.inf), np.full(d.shape, np.nan), np.arange(len(d))
+    with np.errstate(divide='ignore', invalid='ignore'):
+        inv = 1.0 / d
+        for box in workcell_boxes(name):
+            c, h = np.asarray(box.centre_m), 0.5 * np.asarray(box.size_m)
+            t1, t2 = (c - h - o) * inv, (c + h - o) * inv
+            entry = np.where(np.isnan(t1), -np.inf, np.minimum(t1, t2))
+            t_in = entry.max(axis=1)
+            t_out = np.where(np.isnan(t1), np.inf, np.maximum(t1, t2)).min(axis=1)
+            t = np.where(t_in > 0.0, t_in, 0.0)
+            nearer = (t_out >= t_in) & (t_out > 0.0) & (t < best)
+            best = np.where(nearer, t, best)
+            n = np.zeros_like(d)
+            n[rows, entry.argmax(axis=1)] = -np.sign(d[rows, entry.argmax(axis=1)])
+            normal = np.where(nearer[:, None], np.where((t_in > 0.0)[:, None], n, -d), normal)
+    return best, normal
+
+
+@pytest.mark.parametrize('name', ['tabletop', 'counter'])
+def test_workcell_first_hit_is_the_slab_test(name):
+    """``first_hit`` (compiled, ray by ray) answers the numpy slab test exactly: random rays from outside and from
+    inside the boxes, rays along the axes (parallel to faces) and rays from points on a face's plane."""
+    from avplug_nodes.core.workcell import first_hit, workcell_boxes
+
+    rng = np.random.default_rng(5)
+    origins = rng.uniform(-0.8, 0.9, (4000, 3))
+    directions = rng.normal(size=(4000, 3))
+    directions[:600] = np.eye(3)[rng.integers(0, 3, 600)] * rng.choice([-1.0, 1.0], (600, 1))  # axis-parallel
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    box = workcell_boxes(name)[0]
+    origins[:300, 2] = box.centre_m[2] + 0.5 * box.size_m[2]  # on the top face's plane
+    t_want, n_want = _first_hit_numpy(name, origins, directions)
+    t_got, n_got = first_hit(name, origins, directions)
+    assert np.array_equal(t_got, t_want) and np.array_equal(n_got, n_want, equal_nan=True)
+    assert 100 < np.isfinite(t_got).sum() < 3900  # both answers occur
+    assert np.array_equal(first_hit(name, origins[7], directions)[0], first_hit(name, np.tile(origins[7], (4000, 1)),
+                                                                                directions)[0])

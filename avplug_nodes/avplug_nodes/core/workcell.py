@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import lru_cache
 
+import numba
 import numpy as np
 
 
@@ -80,28 +81,65 @@ def first_hit_distance_m(name: str, origins_m: np.ndarray, directions: np.ndarra
 def first_hit(name: str, origins_m: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """((N,) distance, (N, 3) unit outward normal of the face met) of ``first_hit_distance_m``; the normal is
     ``-direction`` where the origin is inside a box and nan where the ray meets nothing (world frame)."""
-    d = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
-    o = np.broadcast_to(np.asarray(origins_m, dtype=np.float64), d.shape)
-    best = np.full(d.shape[0], np.inf)
-    normal = np.full(d.shape, np.nan)
-    rows = np.arange(d.shape[0])
-    with np.errstate(divide='ignore', invalid='ignore'):
-        inv = 1.0 / d  # +-inf along an axis the ray is parallel to: that slab never bounds it
-        for box in workcell_boxes(name):
-            c, h = np.asarray(box.centre_m), 0.5 * np.asarray(box.size_m)
-            t1, t2 = (c - h - o) * inv, (c + h - o) * inv
-            # a ray parallel to a slab and inside it gives nan (0 * inf): no bound from that axis
-            entry = np.where(np.isnan(t1), -np.inf, np.minimum(t1, t2))
-            t_in = entry.max(axis=1)
-            t_out = np.where(np.isnan(t1), np.inf, np.maximum(t1, t2)).min(axis=1)
-            t = np.where(t_in > 0.0, t_in, 0.0)  # an origin inside the box: it is hit at once
-            hit = (t_out >= t_in) & (t_out > 0.0)
-            nearer = hit & (t < best)
-            best = np.where(nearer, t, best)
-            # the face entered is on the slab that bounds the entry last; it faces against the ray
-            axis = entry.argmax(axis=1)
-            n = np.zeros_like(d)
-            n[rows, axis] = -np.sign(d[rows, axis])
-            n = np.where((t_in > 0.0)[:, None], n, -d)
-            normal = np.where(nearer[:, None], n, normal)
+    d = np.ascontiguousarray(np.asarray(directions, dtype=np.float64).reshape(-1, 3))
+    o = np.ascontiguousarray(np.broadcast_to(np.asarray(origins_m, dtype=np.float64), d.shape))
+    return _first_hit(o, d, *_box_arrays(name))
+
+
+@lru_cache(maxsize=None)
+def _box_arrays(name: str) -> tuple[np.ndarray, np.ndarray]:
+    """(B, 3) centres and (B, 3) half sizes of the workcell's boxes (read-only)."""
+    boxes = workcell_boxes(name)
+    centres = np.array([b.centre_m for b in boxes], dtype=np.float64).reshape(-1, 3)
+    halves = 0.5 * np.array([b.size_m for b in boxes], dtype=np.float64).reshape(-1, 3)
+    centres.setflags(write=False)
+    halves.setflags(write=False)
+    return centres, halves
+
+
+@numba.njit(cache=True, error_model='numpy')
+def _first_hit(o: np.ndarray, d: np.ndarray, centres: np.ndarray, halves: np.ndarray) -> tuple:
+    """``first_hit`` per ray (slab test): with t1 / t2 the distances to a box's two faces on an axis, a ray enters
+    it at t_in = max over axes of min(t1, t2) and leaves at t_out = min of max(t1, t2) (1 / 0 = +-inf: a ray
+    parallel to a slab is never bounded by it; one parallel and on the slab's face, 0 * inf = nan, takes no bound
+    from it; any other nan spoils the box, as numpy's min / max propagate it); hit when t_out >= t_in and t_out > 0,
+    at max(t_in, 0). The face entered is on the axis whose bound is met last (the first such axis)."""
+    n = d.shape[0]
+    best = np.full(n, np.inf)
+    normal = np.full((n, 3), np.nan)
+    for i in range(n):
+        for b in range(centres.shape[0]):
+            t_in = -np.inf
+            t_out = np.inf
+            axis = 0
+            spoiled = False
+            for a in range(3):
+                inv = 1.0 / d[i, a]
+                t1 = (centres[b, a] - halves[b, a] - o[i, a]) * inv
+                t2 = (centres[b, a] + halves[b, a] - o[i, a]) * inv
+                if np.isnan(t1):
+                    continue  # parallel to this slab and on its face: no bound (entry -inf, exit +inf)
+                if np.isnan(t2):
+                    spoiled = True
+                    break
+                lo = min(t1, t2)
+                hi = max(t1, t2)
+                if lo > t_in:
+                    t_in = lo
+                    axis = a
+                t_out = min(t_out, hi)
+            if spoiled or not (t_out >= t_in and t_out > 0.0):
+                continue
+            t = t_in if t_in > 0.0 else 0.0
+            if t < best[i]:
+                best[i] = t
+                if t_in > 0.0:
+                    normal[i, 0] = 0.0
+                    normal[i, 1] = 0.0
+                    normal[i, 2] = 0.0
+                    normal[i, axis] = -np.sign(d[i, axis])
+                else:
+                    normal[i, 0] = -d[i, 0]
+                    normal[i, 1] = -d[i, 1]
+                    normal[i, 2] = -d[i, 2]
     return best, normal
