@@ -39,8 +39,9 @@ candidates were rejected. Steps (every step vectorized over all candidates; only
    passes along a seen occluder slips between its samples (measured: the camera body's corners brushing spray
    bottles and bulbs 0.3-1.6 mm from a seen point; docs/MEASUREMENTS.md, issue 12). Checked and colliding ->
    ``collision``; feasible but never checked because a better one was free -> ``outranked``.
-   Ranking: quality (rounded to 1e-3), then distance to the centroid of the visible target points (Dex-Net 3.0's
-   planarity-centroid baseline: among planar patches, prefer central ones).
+   Ranking: quality (rounded to 1e-3), then (``rank_sight_bin_deg`` > 0) the angle between the approach and the line
+   of sight to the contact in bins of that width, then distance to the centroid of the visible target points
+   (Dex-Net 3.0's planarity-centroid baseline: among planar patches, prefer central ones).
 
 Gripper model (``GripperModel``, the one definition ``sim_bridge.grasp_execution`` also builds its tool from; tool frame: origin at the contact, +z = approach axis, +x = the camera's +x made perpendicular to it;
 "s" = distance behind the contact, along -z). The camera sits on the tool with its optical axis on the tool axis:
@@ -414,6 +415,13 @@ class SuctionGraspParams:
                                        'depth). With the simulated structured-light sensor 2 passed more grasps '
                                        'but extracted fewer (more approach collisions; docs/MEASUREMENTS.md), so '
                                        'the realistic settings leave it off', low=0, high=10)
+    rank_sight_bin_deg: float = param(0.0, "ranking of equal-quality candidates (q to 1e-3): first by the angle between "
+                                            "the approach and the camera's line of sight to the contact, in bins of "
+                                            "this width, smallest first, then by the distance to the target's "
+                                            "centroid (deg; 0 = off: the centroid alone). The tool at the view is "
+                                            "on the optical axis: an approach off the line of sight starts that "
+                                            "far beside it, its swept path partly outside what the camera saw",
+                                      low=0.0)
     # collision
     check_collisions: bool = param(True, 'sweep the gripper along the approach and the lift against the cloud')
     extraction_m: float = param(0.3, 'upward extraction after the grasp (m, seed Fig. 3.2 E)', low=0.0)
@@ -1569,7 +1577,14 @@ class SuctionGraspPlanner:
         centroid = P[V].astype(np.float64).mean(axis=0)
         centre_dist = np.linalg.norm(contact_cam - centroid, axis=1)
         rank_q = np.round(np.where(np.isfinite(quality), quality, -1.0), 3)
-        order = feasible[np.lexsort((centre_dist[feasible], -rank_q[feasible]))]
+        sight_bin = np.zeros(n)
+        if p.rank_sight_bin_deg > 0.0:
+            # the approach against the ray camera -> contact (camera frame: the camera at the origin)
+            with np.errstate(invalid='ignore', divide='ignore'):
+                sight = contact_cam / np.linalg.norm(contact_cam, axis=1, keepdims=True)
+                sight_bin = np.nan_to_num(np.floor(_angle_deg((approach_cam * sight).sum(axis=1))
+                                                   / p.rank_sight_bin_deg), nan=np.inf)
+        order = feasible[np.lexsort((centre_dist[feasible], sight_bin[feasible], -rank_q[feasible]))]
         collision_free = np.zeros(n, dtype=bool)
         checked = np.zeros(n, dtype=bool)
         # writable C float32: a read-only depth (decoded in place from a ROS message) is another numba signature,
@@ -1648,7 +1663,7 @@ class SuctionGraspPlanner:
         if best_idx < 0:
             scored = np.flatnonzero(np.isfinite(quality))
             if scored.size:
-                best_idx = int(scored[np.lexsort((centre_dist[scored], -rank_q[scored]))[0]])
+                best_idx = int(scored[np.lexsort((centre_dist[scored], sight_bin[scored], -rank_q[scored]))[0]])
                 if not checked[best_idx]:
                     collision_free[best_idx] = self._collision_free(contact_cam[best_idx], approach_cam[best_idx],
                                                                     scene)
