@@ -524,3 +524,24 @@ def test_perception_grasp_noise_allowance_widens_only_the_pixel_normals_prefilte
     other = _plan(noisy)[1]
     np.testing.assert_array_equal(base.code, other.code)
     np.testing.assert_array_equal(base.quality, other.quality)
+
+
+def test_perception_grasp_rank_sight_prefers_the_approach_along_the_line_of_sight():
+    """Among equal-quality grasps on one flat face, ``rank_sight_bin_deg`` picks a contact whose line of sight from
+    the camera lies along its approach (one bin of the best that passed), where the tool's path is what the camera
+    saw; off (the default), the contact nearest the visible target's centroid, here 12 deg off its line of sight."""
+    scene = _table(SyntheticScene())
+    scene.add_box((0.3, 0.3, 0.05), (0.0, 0.0, 0.025), RED, is_target=True)
+    camera_m = np.array([0.1, 0.0, 0.45])  # above x = 0.1 of the top face, looking at its centre
+    frame = scene.render(look_at_pose(camera_m, np.array([0.0, 0.0, 0.05])))
+
+    def sight_deg(contact, approach) -> float:
+        return _angle_deg(np.asarray(contact) - camera_m, approach)
+
+    off, _ = _plan(frame)
+    on, cands = _plan(frame, SuctionGraspParams(rank_sight_bin_deg=2.0))
+    assert off.status == on.status == 'ok' and on.best.quality == pytest.approx(off.best.quality, abs=1e-3)
+    assert sight_deg(off.best.contact_world, off.best.approach_world) > 8.0
+    passed = [sight_deg(c, a) for c, a in zip(cands.contacts_world[_passed(cands)],
+                                              cands.approaches_world[_passed(cands)])]
+    assert sight_deg(on.best.contact_world, on.best.approach_world) < min(passed) + 2.0 < 4.0
