@@ -370,6 +370,11 @@ def test_perception_grasp_point_blocks_layout(spread_m):
         assert blocks.radius_m == np.linalg.norm(blocks.points - centre_of_point, axis=1).max(), trial
     empty = PointBlocks.build(np.zeros((0, 3)))
     assert empty.points.shape == (0, 3) and empty.starts.tolist() == [0] and empty.radius_m == 0.0
+    # points the keys cannot hold are refused with the reason, not blocked wrongly
+    with pytest.raises(ValueError, match='not finite'):
+        PointBlocks.build(np.array([[0.0, 0.0, np.nan]]))
+    with pytest.raises(ValueError, match='too many cells'):
+        PointBlocks.build(np.array([[0.0, 0.0, 0.0], [1e8, 1e8, 1e8]]), 0.001)
 
 
 

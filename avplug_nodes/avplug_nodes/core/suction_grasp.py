@@ -232,11 +232,15 @@ def _block_points(pts: np.ndarray, block_m: float) -> tuple:
     hi = np.full(3, np.iinfo(np.int64).min, dtype=np.int64)
     for i in range(n):
         for a in range(3):
+            if not np.abs(pts[i, a]) < 1e9:  # NaN too: cell indices would overflow the keys
+                raise ValueError('PointBlocks.build: a point is not finite (or beyond 1e9 m)')
             c = np.int64(np.floor(pts[i, a] / block_m))
             lo[a] = min(lo[a], c)
             hi[a] = max(hi[a], c)
     d1 = hi[1] - lo[1] + 1
     d2 = hi[2] - lo[2] + 1
+    if (hi[0] - lo[0] + 1.0) * d1 * d2 >= 2.0 ** 62:
+        raise ValueError('PointBlocks.build: the points span too many cells for one integer key per cell')
     n_keys = (hi[0] - lo[0] + 1) * d1 * d2
     key = np.empty(n, dtype=np.int64)
     radius = 0.0
