@@ -419,13 +419,15 @@ class SuctionGraspParams:
                                        'depth). With the simulated structured-light sensor 2 passed more grasps '
                                        'but extracted fewer (more approach collisions; docs/MEASUREMENTS.md), so '
                                        'the realistic settings leave it off', low=0, high=10)
-    rank_sight_bin_deg: float = param(0.0, "ranking of equal-quality candidates (q to 1e-3): first by the angle between "
-                                            "the approach and the camera's line of sight to the contact, in bins of "
-                                            "this width, smallest first, then by the distance to the target's "
-                                            "centroid (deg; 0 = off: the centroid alone). The tool at the view is "
-                                            "on the optical axis: an approach off the line of sight starts that "
-                                            "far beside it, its swept path partly outside what the camera saw",
-                                      low=0.0)
+    rank_sight_bin_deg: float = param(0.0, "ranking of equal-quality candidates (q to 1e-3): first by the angle "
+                                            "between the approach and the camera's line of sight to the contact, in "
+                                            "bins of this width, smallest first, then by the distance to the target's"
+                                            " centroid (deg; 0 = off: the centroid alone). The tool at the view is on"
+                                            " the optical axis: an approach off the line of sight starts that far "
+                                            "beside it, its swept path partly outside what the camera saw. Measured "
+                                            "with 2 on the mug, realistic sensing: 550 of 600 extracted against 554 "
+                                            "(the grasp nearest the line of sight sits nearer the neighbours; "
+                                            "docs/MEASUREMENTS.md), so it stays off", low=0.0)
     # collision
     check_collisions: bool = param(True, 'sweep the gripper along the approach and the lift against the cloud')
     extraction_m: float = param(0.3, 'upward extraction after the grasp (m, seed Fig. 3.2 E)', low=0.0)
