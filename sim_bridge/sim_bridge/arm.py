@@ -159,6 +159,16 @@ def _axis_rotation(axis: int, angle: np.ndarray) -> np.ndarray:
     return R
 
 
+def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of two N x 3 float64 arrays: ``np.cross``'s own arithmetic (a1 b2 - a2 b1, ...), so
+    the same bits, without its axis handling, which cost the IK more than the products (7 calls per iteration)."""
+    out = np.empty_like(a)
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
+
+
 def rotation_log(R: np.ndarray) -> np.ndarray:
     """Batched SO(3) log map: ... x 3 x 3 rotations -> ... x 3 rotation vectors (rad), accurate up to pi.
 
@@ -268,7 +278,7 @@ class FetchArm:
             if JOINT_PRISMATIC[j]:
                 J[:, :3, j] = axis
             else:
-                J[:, :3, j] = np.cross(axis, p_end - frames[:, j, :3, 3])
+                J[:, :3, j] = _cross3(axis, p_end - frames[:, j, :3, 3])
                 J[:, 3:, j] = axis
         return J
 

@@ -140,3 +140,13 @@ def test_arm_reachability_of_the_seed_spheres(arm, capsys):
     assert fractions['physical_counter'] > 0.85
     assert fractions['tabletop'] > 0.6
     assert fractions['counter'] > 0.4
+
+
+def test_arm_jacobian_cross_product_is_numpys_bit_for_bit():
+    """The IK's row-wise cross product (``arm._cross3``, numpy's own arithmetic without its axis handling) gives
+    np.cross's bits, so solutions are those of the code that used np.cross."""
+    from sim_bridge.arm import _cross3
+
+    rng = np.random.default_rng(8)
+    a, b = rng.normal(size=(500, 3)), rng.normal(size=(500, 3)) * 10.0 ** rng.integers(-6, 6, (500, 1))
+    assert np.array_equal(_cross3(a, b), np.cross(a, b))
