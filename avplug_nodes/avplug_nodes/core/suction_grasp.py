@@ -225,8 +225,8 @@ def _block_culling_shapes(shapes: np.ndarray, blocks: 'PointBlocks') -> np.ndarr
 def _block_points(pts: np.ndarray, block_m: float) -> tuple:
     """``PointBlocks.build``'s work on (N >= 1, 3) float64 points: (points sorted by cell, (B + 1,) starts, (B, 3)
     cell centres, radius). Cells are keyed row-major from the lowest cell; a counting sort (stable, O(N + cells))
-    scatters the points unless the cells' bounding grid is much larger than N, where a stable merge sort orders
-    them (the same order either way)."""
+    orders the points unless the cells' bounding grid is much larger than N, where a stable merge sort does (the
+    same order either way)."""
     n = pts.shape[0]
     lo = np.full(3, np.iinfo(np.int64).max, dtype=np.int64)
     hi = np.full(3, np.iinfo(np.int64).min, dtype=np.int64)
@@ -253,48 +253,35 @@ def _block_points(pts: np.ndarray, block_m: float) -> tuple:
         e1 = pts[i, 1] - (c1 + 0.5) * block_m
         e2 = pts[i, 2] - (c2 + 0.5) * block_m
         radius = max(radius, np.sqrt(e0 * e0 + e1 * e1 + e2 * e2))
-    sorted_pts = np.empty((n, 3))
-    if n_keys <= 4 * n + 1_000_000:
+    if n_keys <= 4 * n + 1_000_000:  # counting sort: each point's slot from the counts of the cells before its own
         pos = np.zeros(n_keys + 1, dtype=np.int64)
         for i in range(n):
             pos[key[i] + 1] += 1
-        n_blocks = 0
         for k in range(n_keys):
-            if pos[k + 1] > 0:
-                n_blocks += 1
             pos[k + 1] += pos[k]
-        starts = np.empty(n_blocks + 1, dtype=np.int64)
-        used = np.empty(n_blocks, dtype=np.int64)
-        b = 0
-        for k in range(n_keys):
-            if pos[k + 1] > pos[k]:
-                starts[b] = pos[k]
-                used[b] = k
-                b += 1
+        order = np.empty(n, dtype=np.int64)
         for i in range(n):
-            j = pos[key[i]]
-            sorted_pts[j, 0] = pts[i, 0]
-            sorted_pts[j, 1] = pts[i, 1]
-            sorted_pts[j, 2] = pts[i, 2]
-            pos[key[i]] = j + 1
+            order[pos[key[i]]] = i
+            pos[key[i]] += 1
     else:
         order = np.argsort(key, kind='mergesort')
-        n_blocks = 1
-        for j in range(1, n):
-            if key[order[j]] != key[order[j - 1]]:
-                n_blocks += 1
-        starts = np.empty(n_blocks + 1, dtype=np.int64)
-        used = np.empty(n_blocks, dtype=np.int64)
-        b = -1
-        for j in range(n):
-            i = order[j]
-            if j == 0 or key[i] != key[order[j - 1]]:
-                b += 1
-                starts[b] = j
-                used[b] = key[i]
-            sorted_pts[j, 0] = pts[i, 0]
-            sorted_pts[j, 1] = pts[i, 1]
-            sorted_pts[j, 2] = pts[i, 2]
+    n_blocks = 1
+    for j in range(1, n):
+        if key[order[j]] != key[order[j - 1]]:
+            n_blocks += 1
+    sorted_pts = np.empty((n, 3))
+    starts = np.empty(n_blocks + 1, dtype=np.int64)
+    used = np.empty(n_blocks, dtype=np.int64)
+    b = -1
+    for j in range(n):
+        i = order[j]
+        if j == 0 or key[i] != key[order[j - 1]]:
+            b += 1
+            starts[b] = j
+            used[b] = key[i]
+        sorted_pts[j, 0] = pts[i, 0]
+        sorted_pts[j, 1] = pts[i, 1]
+        sorted_pts[j, 2] = pts[i, 2]
     starts[n_blocks] = n
     centres = np.empty((n_blocks, 3))
     for b in range(n_blocks):

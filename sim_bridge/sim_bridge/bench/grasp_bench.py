@@ -238,7 +238,7 @@ def main(args) -> int:
 
     from avplug_msgs_py.camera_model import depth_to_world_points
     from avplug_nodes.core.occupancy_map import MapParams, make_map
-    from avplug_nodes.core.suction_grasp import SuctionGraspParams, SuctionGraspPlanner
+    from avplug_nodes.core.suction_grasp import SuctionGraspPlanner
     from sim_bridge.robot_side import robot_grasp_params, target_detector
 
     if args.candidates < 1 or args.repeats < 1:
@@ -249,9 +249,8 @@ def main(args) -> int:
               'frame has no sensor model)', file=sys.stderr)
         return 2
     # the planner as the rollouts configure it for this sensor; the 'cloud' cases know no workcell
-    sensor = {k: v for k, v in dataclasses.asdict(robot_grasp_params('tabletop', args.sensing)).items()
-              if k != 'workcell'}
-    cloud_params = SuctionGraspParams(**{**sensor, 'num_candidates': args.candidates})
+    grasp = robot_grasp_params('tabletop', args.sensing, {'num_candidates': args.candidates})
+    cloud_params = dataclasses.replace(grasp, workcell='none')
     detect = target_detector('hsv' if args.sensing == 'realistic' else 'ground_truth')
     probe = SuctionGraspPlanner(cloud_params)  # one planner for every view
 
@@ -275,14 +274,13 @@ def main(args) -> int:
     views = make_map(dataclasses.replace(MapParams(), resolution_m=0.01))
     for f in [*earlier, frame]:
         views.insert_scan(depth_to_world_points(f.depth_m, f.intrinsics, f.T_world_camera), f.T_world_camera[:3, 3])
-    grasp = dict(sensor, num_candidates=args.candidates, workcell='tabletop')
     cases = (('cloud', cloud_params, None, ''),
-             ('cloud+map+workcell', SuctionGraspParams(**grasp), occ, '_map'),
+             ('cloud+map+workcell', grasp, occ, '_map'),
              ('cloud+map+workcell, map_exact_where_unseen off',
-              SuctionGraspParams(**{**grasp, 'map_exact_where_unseen': False}), occ, '_map_unseen_off'),
-             (f'cloud+map of {len(earlier) + 1} views+workcell', SuctionGraspParams(**grasp), views, '_map_views'),
+              dataclasses.replace(grasp, map_exact_where_unseen=False), occ, '_map_unseen_off'),
+             (f'cloud+map of {len(earlier) + 1} views+workcell', grasp, views, '_map_views'),
              (f'cloud+map of {len(earlier) + 1} views+workcell, map_see_through off',
-              SuctionGraspParams(**{**grasp, 'map_see_through': False}), views, '_map_views_see_through_off'))
+              dataclasses.replace(grasp, map_see_through=False), views, '_map_views_see_through_off'))
     out = {'candidates': args.candidates, 'frame': source, 'sensing': args.sensing, 'target': args.target,
            'width': w, 'height': h, 'repeats': args.repeats, 'map_views': len(earlier) + 1}
     for name, params, occupancy, key in cases:
