@@ -359,7 +359,9 @@ GRASP_P=(-p "workcell:=$SCENE")  # the robot knows its fixed surroundings
 GRASP_P+=("${SENSOR_GRASP_P[@]}")  # and, with the realistic sensor, that sensor's settings
 node_argv avplug_nodes suction_grasp_planner "${GRASP_P[@]}"
 start_child suction_grasp_planner "${ARGV[@]}"
-start_node avplug_nodes view_planner
+# the view planner's graspability gain judges the seen surface by the grasp planner's tests: the same sensor
+node_argv avplug_nodes view_planner "${SENSOR_GRASP_P[@]}"
+start_child view_planner "${ARGV[@]}"
 if [ "$LIVE" = 1 ]; then  # the live view: started before the executive, so it sees the whole episode
   node_argv avplug_nodes avplug_live -p "port:=$LIVE_PORT"
   start_child avplug_live "${ARGV[@]}"

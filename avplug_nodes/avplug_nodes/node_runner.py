@@ -21,7 +21,10 @@ cores' frozen dataclasses (``declare_params``), for every ``main()`` of the grap
 floating-point range, read-only unless the field is ``dynamic``), reads the values (overrides from ``--params-file``
 / ``-p``; an integer given for a double is accepted), builds ``Cls(**values)`` — the core's own validation — and
 raises :class:`ParameterError` naming the parameter when a value is bad. Optional fields map ``None`` to their
-``none_value``; ``pairs`` fields (a tuple of pairs) travel as one flat array.
+``none_value``; ``pairs`` fields (a tuple of pairs) travel as one flat array. ``fields`` declares only the named
+fields (the rest keep the dataclass's defaults): a node that reads part of another node's settings under the same
+names (the view planner's graspability gain reads the grasp planner's cup, thresholds and sensor model), so that one
+``-p`` or parameters-file entry reaches both.
 """
 from __future__ import annotations
 
@@ -34,7 +37,7 @@ import signal
 import sys
 import threading
 import traceback
-from typing import Any, Callable, Optional, Union
+from typing import Any, Callable, Optional, Sequence, Union
 
 from avplug_nodes import shutdown
 from avplug_nodes.core.params import ParamError, range_text
@@ -120,17 +123,23 @@ def _from_ros(value: Any, default: Any, meta: dict) -> Any:
     return value
 
 
-def declare_params(node, cls: type, prefix: str = '', defaults: Optional[dict] = None) -> Any:
+def declare_params(node, cls: type, prefix: str = '', defaults: Optional[dict] = None,
+                   fields: Optional[Sequence[str]] = None) -> Any:
     """Declare ``cls``'s fields as parameters of ``node`` and return the validated instance (module docstring).
 
-    defaults: field -> a node-specific default that replaces the dataclass's. Raises ParameterError."""
+    defaults: field -> a node-specific default that replaces the dataclass's. fields: declare only these (the others
+    keep the dataclass's defaults). Raises ParameterError."""
     from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 
     base = cls()
+    init_fields = [f for f in dataclasses.fields(cls) if f.init]
+    if fields is not None:
+        unknown = sorted(set(fields) - {f.name for f in init_fields})
+        if unknown:
+            raise ValueError(f'declare_params: {cls.__name__} has no field {", ".join(unknown)}')
+        init_fields = [f for f in init_fields if f.name in set(fields)]
     values: dict[str, Any] = {}
-    for f in dataclasses.fields(cls):
-        if not f.init:
-            continue
+    for f in init_fields:
         meta = dict(f.metadata)
         name = prefix + f.name
         default = (defaults or {}).get(f.name, getattr(base, f.name))

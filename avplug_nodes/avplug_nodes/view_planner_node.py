@@ -14,7 +14,11 @@ cone too), the baselines' fields, ``grid_step_deg``,
 mustard_bottle; the simulator's ``target`` names the same ones), ``target_mesh_path`` (any other STL / OBJ model
 instead; '' = the packaged ``target``), ``seed`` (the planner's rng is re-seeded with it on
 every reset, so an episode replays identically), ``wait_timeout_s`` (how long a plan request waits for the map and
-target points of its stamp).
+target points of its stamp), and the grasp planner's settings that AVPLUG's graspability gain reads
+(``core.graspability.GAIN_GRASP_FIELDS``: the cup, ``max_normal_angle_deg``, ``planarity_scale_m``,
+``quality_threshold``, the gripper, and the sensor's ``depth_noise_*`` model), declared under the
+``suction_grasp_planner``'s own names: give both nodes the same values (the launchers do, ``--sensing realistic``
+included), or the gain judges the seen surface by other tests than the grasp planner's.
 
 Map resolution: a request whose ``tolerance`` field is > 0 (arm_executive puts the resolution it asked the mapper for
 there; plan_msgs leaves the field otherwise unused) also waits for a map of that resolution (within 1e-6 m), so a plan
@@ -58,10 +62,12 @@ from avplug_msgs_py.stamps import ns_to_stamp, stamp_to_ns
 from avplug_msgs_py.status import json_to_string_msg
 from avplug_nodes import shutdown, target_models
 from avplug_nodes.core.baselines import BaselineParams
+from avplug_nodes.core.graspability import GAIN_GRASP_FIELDS
 from avplug_nodes.core.occupancy_map import MapParams, OccupancyMap
 from avplug_nodes.core.params import ParamError, check_fields, param
 from avplug_nodes.core.policies import POLICIES, make_view_planner
 from avplug_nodes.core.sphere import SCENE_SPHERES, View, ViewSphere
+from avplug_nodes.core.suction_grasp import SuctionGraspParams
 from avplug_nodes.core.view_planner import AvplugParams
 from avplug_nodes.camera_inputs import MapInput
 from avplug_nodes.node_runner import ParameterError, declare_params, run_node
@@ -123,6 +129,8 @@ class ViewPlannerNode(Node):
         node = declare_params(self, PlannerNodeParams)
         avplug = declare_params(self, AvplugParams)
         baselines = declare_params(self, BaselineParams)
+        # the graspability gain's view of the grasp planner: its cup, tests and sensor model, under its own names
+        grasp = declare_params(self, SuctionGraspParams, fields=GAIN_GRASP_FIELDS)
         self.policy = node.policy
         try:
             self.sphere = node.sphere()
@@ -135,7 +143,8 @@ class ViewPlannerNode(Node):
                                  f'model) or target_mesh_path, not both')
         self.target = node.target_mesh_path or node.target
         mesh = self._load_mesh(node.target_mesh_path, node.target) if self.policy == 'avplug' else None
-        self.planner = make_view_planner(self.policy, self.sphere, mesh, avplug, node.grid_step_deg, baselines)
+        self.planner = make_view_planner(self.policy, self.sphere, mesh, avplug, node.grid_step_deg, baselines,
+                                         grasp_params=grasp)
 
         self._cond = threading.Condition()
         self._points: Optional[np.ndarray] = None
@@ -168,7 +177,10 @@ class ViewPlannerNode(Node):
             f'view_planner ready: policy={self.policy} target={self.target} sphere={self.sphere.name} '
             f'r={self.sphere.radius_m:.3f} m '
             f'theta=[{self.sphere.theta_min_deg:g}, {self.sphere.theta_max_deg:g}] deg '
-            f'phi=[{self.sphere.phi_min_deg:g}, {self.sphere.phi_max_deg:g}] deg, warm-up {warm_ms:.0f} ms')
+            f'phi=[{self.sphere.phi_min_deg:g}, {self.sphere.phi_max_deg:g}] deg, warm-up {warm_ms:.0f} ms'
+            + (f', graspability gain: q >= {grasp.quality_threshold:g}, psi {grasp.max_normal_angle_deg:g} deg, '
+               f'depth noise {1e3 * grasp.depth_noise_base_m:g} mm + {1e3 * grasp.depth_noise_quad_m_per_m2:g} '
+               f'mm/m^2' if self.policy == 'avplug' and avplug.graspability_gain else ''))
 
     def _wake_waiters(self) -> None:
         with self._cond:

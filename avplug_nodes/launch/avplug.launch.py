@@ -136,8 +136,9 @@ def generate_launch_description() -> LaunchDescription:
         package='avplug_nodes', executable='suction_grasp_planner', output='screen',
         parameters=[params_file, episode, {'workcell': ParameterValue(scene, value_type=str)}, sensor_grasp],
         respawn=respawn, respawn_delay=RESPAWN_DELAY_S)
-    view_planner = Node(package='avplug_nodes', executable='view_planner', output='screen',
-                        parameters=[params_file, episode], respawn=respawn, respawn_delay=RESPAWN_DELAY_S)
+    view_planner = Node(  # its graspability gain judges the seen surface by the grasp planner's tests: same sensor
+        package='avplug_nodes', executable='view_planner', output='screen',
+        parameters=[params_file, episode, sensor_grasp], respawn=respawn, respawn_delay=RESPAWN_DELAY_S)
     avplug_live = Node(package='avplug_nodes', executable='avplug_live', output='screen',
                        parameters=[params_file, episode,
                                    {'port': ParameterValue(LaunchConfiguration('live_port'), value_type=int)}],

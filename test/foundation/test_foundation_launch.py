@@ -214,7 +214,10 @@ def test_node_specific_parameters_match_run_graph():
     assert set(extra('avplug_live')) == {'port'}
     assert _refers_to_config(extra('avplug_live')['port'], 'live_port', names)
     assert set(extra('arm_executive')) == {'result_path'}
-    for exe in ('octree_mapper', 'target_detector', 'view_planner'):
+    # the view planner's graspability gain gets the same sensor settings as the grasp planner, in both launchers
+    assert re.search(r'node_argv avplug_nodes view_planner "\$\{SENSOR_GRASP_P\[@\]\}"', text)
+    assert set(extra('view_planner')) == {'sensor_grasp'}
+    for exe in ('octree_mapper', 'target_detector'):
         assert extra(exe) == {}, exe
     # the live view only with live:=true, the recorder only with bag:=true
     cond = _kw(nodes['avplug_live'], 'condition')

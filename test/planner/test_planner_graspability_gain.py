@@ -310,6 +310,91 @@ def test_planner_graspability_observed_planarity_face_edge_and_silhouette():
     assert np.all((el.normals * (cams[: len(el)] - el.points)).sum(axis=1) > 0)
 
 
+def test_planner_graspability_observed_rings_discount_the_sensor_noise_as_the_grasp_planner_does():
+    """A flat plate seen 0.75 m away by the realistic sensor (its axial noise along the rays, sigma 1.4 mm there):
+    with the grasp planner's exact-sensor settings few of its rings seal (measured over seeds 0-4: at most 14 % of
+    the noiseless plate's), as the noise alone is more than q = 0.75's 1 mm; with the sensor's noise model
+    (NOISY_SENSOR_GRASP_PARAMS, as the grasp planner gets it) three to four times as many (41-55 %: a ring of ~15
+    points still scatters around the discounted mean), while a 90 deg edge seen with the same noise still does
+    not."""
+    import dataclasses
+
+    from scipy.spatial import cKDTree
+
+    from avplug_msgs_py.sensor_spec import NOISY_SENSOR_GRASP_PARAMS, axial_noise_sigma_m
+
+    exact = SuctionGraspParams()
+    noisy = dataclasses.replace(exact, **NOISY_SENSOR_GRASP_PARAMS)
+    rng = np.random.default_rng(7)
+    cam = np.array([0.0, 0.0, 0.8])
+
+    def seen(points):  # each point displaced along its camera ray by the axial noise at its distance
+        ray = points - cam
+        dist = np.linalg.norm(ray, axis=1, keepdims=True)
+        sigma = axial_noise_sigma_m(dist, noisy.depth_noise_base_m, noisy.depth_noise_quad_m_per_m2,
+                                    noisy.depth_noise_z0_m)
+        return points + ray / dist * sigma * rng.standard_normal(dist.shape)
+
+    def sealing(points, grasp):
+        return gg.observed_elements(points, np.broadcast_to(cam, points.shape), cKDTree(points), 0.01, grasp)
+
+    s = 0.003
+    u = np.arange(-0.06, 0.06 + 1e-9, s)
+    U, V = np.meshgrid(u, u)
+    plate = np.stack([U.ravel(), V.ravel(), np.full(U.size, 0.055)], axis=1)  # z off the 1 cm cell boundaries
+    noisy_plate = seen(plate)
+    clean = len(sealing(plate, exact))
+    assert clean > 100
+    assert len(sealing(noisy_plate, exact)) <= clean / 4
+    assert len(sealing(noisy_plate, noisy)) >= clean / 3
+    a = np.arange(0.0, 0.03 + 1e-9, s)
+    A, B = np.meshgrid(a, u[np.abs(u) <= 0.03])
+    top = np.stack([A.ravel(), B.ravel(), np.full(A.size, 0.055)], axis=1)
+    side = np.stack([np.zeros(A.size), B.ravel(), 0.055 - A.ravel()], axis=1)
+    wedge = seen(np.unique(np.round(np.concatenate([top, side]), 6), axis=0))
+    el = sealing(wedge, noisy)
+    assert len(el) == 0 or np.hypot(el.points[:, 0], el.points[:, 2] - 0.055).min() > 0.5 * noisy.cup_diameter_m / 2
+    # no camera known (NaN): nothing is discounted for those points; an exact sensor: nothing at all
+    var = gg.point_noise_variance_m2(plate, np.full(plate.shape, np.nan), noisy)
+    assert var is not None and np.all(var == 0.0)
+    assert gg.point_noise_variance_m2(plate, np.broadcast_to(cam, plate.shape), exact) is None
+
+
+def test_planner_graspability_noise_model_switch_keeps_the_seen_box_face_graspable(mesh):
+    """The planner given the grasp planner's settings for the realistic sensor: the lying box's top face, seen with
+    that sensor's axial noise, keeps more of its sealing elements with the noise discounted
+    (``graspability_noise_model``, default on); switched off, the planner tests the same points as if the sensor
+    were exact, element for element as the planner given no noise model."""
+    import dataclasses
+
+    from avplug_msgs_py.sensor_spec import NOISY_SENSOR_GRASP_PARAMS, axial_noise_sigma_m
+
+    noisy = dataclasses.replace(SuctionGraspParams(), **NOISY_SENSOR_GRASP_PARAMS)
+    T = lying_box_pose(0.0, 0.0, 0.0)
+    camera = TABLETOP.position(50.0, 20.0)
+    occ, clean = box_scene(T, camera)
+    ray = clean - camera
+    dist = np.linalg.norm(ray, axis=1, keepdims=True)
+    sigma = axial_noise_sigma_m(dist, noisy.depth_noise_base_m, noisy.depth_noise_quad_m_per_m2,
+                                noisy.depth_noise_z0_m)
+    pts = clean + ray / dist * sigma * np.random.default_rng(3).standard_normal(dist.shape)
+
+    def observed(points, grasp, **params):
+        pl = AvplugPlanner(TABLETOP, mesh, AvplugParams(graspability_gain=True, **params), grasp)
+        cur = View.from_arrays(camera)
+        pl.reset(cur)
+        return pl.plan(occ, points, cur, np.random.default_rng(0)).info['graspability_observed_elements']
+
+    exact_on_clean = observed(clean, SuctionGraspParams())
+    as_exact = observed(pts, SuctionGraspParams())
+    assert observed(pts, noisy, graspability_noise_model=False) == as_exact
+    on = observed(pts, noisy)
+    # at 0.55 m the axial noise alone (1.2 mm) turns away a sixth of the face's rings (measured: 243 clean, 203
+    # noisy); the discount gives some of them back (208). The sim's frames lose far more (quantization, lateral
+    # noise; docs/MEASUREMENTS.md, "The gain's rings and the sensor's noise")
+    assert as_exact < on <= exact_on_clean
+
+
 def test_planner_graspability_model_of_the_box_and_of_the_thin_walled_mug():
     """The model's graspable surface: a box's faces minus a cup radius at the edges; the mug's outer wall although
     its inner surface is only 5 mm away (the far side of a thin wall is not under the ring)."""

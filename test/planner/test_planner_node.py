@@ -77,9 +77,12 @@ def _mesh_file(tmp_path):
 def test_planner_node_avplug_answers_from_another_process(ros_node, node_processes, tmp_path):
     proc = node_processes.start('view_planner', ros_args=[
         '-p', 'policy:=avplug', '-p', 'scene:=tabletop', '-p', f'target_mesh_path:={_mesh_file(tmp_path)}',
-        '-p', 'wait_timeout_s:=3.0', '-p', 'seed:=3'])
+        '-p', 'wait_timeout_s:=3.0', '-p', 'seed:=3',
+        # the grasp planner's sensor settings (as the launchers give both nodes): the gain judges with them
+        '-p', 'depth_noise_base_m:=0.0012', '-p', 'depth_noise_quad_m_per_m2:=0.0019', '-p', 'sensor_near_m:=0.35'])
     client = _Client(ros_node)
     client.wait_for_planner()
+    assert proc.wait_for_log('depth noise 1.2 mm + 1.9 mm/m^2', DISCOVERY_S)
     sphere = SCENE_SPHERES['tabletop']
     current = View.from_arrays(sphere.position(40.0, -30.0))
 

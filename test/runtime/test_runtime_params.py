@@ -94,6 +94,19 @@ def test_runtime_declare_params_gives_descriptors_and_reads_overrides(ros_node):
         n.destroy_node()
 
 
+def test_runtime_declare_params_fields_declares_only_those_and_keeps_the_other_defaults(ros_node):
+    n = _fresh_node(ros_node, 'some_knobs', [Parameter('gain', Parameter.Type.DOUBLE, 0.25),
+                                             Parameter('count', Parameter.Type.INTEGER, 7)])  # count: not declared
+    try:
+        k = declare_params(n, _Knobs, fields=('gain', 'mode'))
+        assert k == _Knobs(gain=0.25)  # the override of an undeclared field does not reach it
+        assert n.has_parameter('gain') and n.has_parameter('mode') and not n.has_parameter('count')
+        with pytest.raises(ValueError, match='has no field nope'):
+            declare_params(n, _Knobs, fields=('nope',))
+    finally:
+        n.destroy_node()
+
+
 @pytest.mark.parametrize('override, words', [
     (Parameter('gain', Parameter.Type.DOUBLE, 2.0), 'parameter gain: must be in [0, 1]'),
     (Parameter('mode', Parameter.Type.STRING, 'z'), "parameter mode: expected one of a, b, got 'z'"),

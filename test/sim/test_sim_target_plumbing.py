@@ -181,6 +181,23 @@ def test_sim_bench_planner_gets_a_user_target_mesh_as_its_model(tmp_path):
         assert len(bulb) != len(got) or any(abs(f.weight - g.weight) > 1e-6 for f, g in zip(got, bulb))
 
 
+def test_sim_bench_planner_judges_the_target_with_the_grasp_planners_sensor_settings():
+    """AVPLUG's graspability gain tests the seen surface with the robot-side grasp planner's own settings: with the
+    realistic sensor its noise model too (robot_side.robot_grasp_params), so a ring the grasp planner accepts is not
+    turned away by the planner's estimate of it."""
+    from avplug_msgs_py.sensor_spec import NOISY_SENSOR_GRASP_PARAMS
+    from sim_bridge.inprocess import InProcessEpisodeIO
+    from sim_bridge.robot_side import robot_grasp_params
+
+    with SimWorld(SceneConfig('tabletop', 1, 3, target='mug', sensing='realistic')) as w:
+        params = robot_grasp_params('tabletop', 'realistic', {'quality_threshold': 0.8})
+        io = InProcessEpisodeIO(w, 'avplug', SimGraspOracle(w, 'planarity', planarity=params),
+                                np.random.default_rng(0), detector='hsv')
+        got = io.view_planner.grasp_params
+        assert got == params and got.quality_threshold == 0.8
+        assert {k: getattr(got, k) for k in NOISY_SENSOR_GRASP_PARAMS} == NOISY_SENSOR_GRASP_PARAMS
+
+
 # --- the benchmark ------------------------------------------------------------------------------------------------
 
 def _bench(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:

@@ -38,9 +38,13 @@ view_planner:
     grasp_view_tilt_deg: 10.0         # tilt of 6 of those directions from the normal (below psi = 15 deg)
     grasp_view_off_axis_deg: 0.0      # cameras this far around each grasp view's axis line, looking parallel (0: none)
     max_graspability_rays: 20000      # (view, element) pairs cast for G per plan
+    graspability_noise_model: true    # with the grasp planner's sensor noise (depth_noise_*), seen rings discount it
     graspability_tool_check: false    # test the gripper's approach sweep of the best views against occupied voxels
     tool_check_max_views: 24          # views tool-tested per plan, best first, at most
     tool_check_max_pairs: 64          # (view, element) pairs tool-tested per view, at most
+    # G judges the seen surface by the grasp planner's tests: this node also declares the suction_grasp_planner's
+    # cup, psi, planarity and sensor-noise parameters under their names (core/graspability.py GAIN_GRASP_FIELDS);
+    # set them for both nodes alike (run_graph.sh and the launch file pass --sensing realistic's to both)
 
 arm_executive:
   ros__parameters:

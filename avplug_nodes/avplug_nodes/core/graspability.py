@@ -13,8 +13,10 @@ a (m^2) on which the suction cup's ring would seal (0 elsewhere) and a confidenc
   Dex-Net 3.0's 15 mm cup). The ring seals where its points surround the point (no angular gap above 120 deg: not
   across the silhouette), its plane is within psi of the normal, and the grasp planner's own quality
   q = clip(1 - e / ``planarity_scale_m``, 0, 1) of the ring points' RMS distance e from that plane reaches its
-  ``quality_threshold`` (a ring across a box's edge bends: e is large; a ring on a sphere is planar). Its area
-  a = (points in the cell) x pi r^2 / (points within r) (the local point density); w = 1.
+  ``quality_threshold`` (a ring across a box's edge bends: e is large; a ring on a sphere is planar). With a noisy
+  sensor (the grasp planner's ``depth_noise_*`` fields) e first loses the points' axial noise, as in the grasp
+  planner (``point_noise_variance_m2``). Its area a = (points in the cell) x pi r^2 / (points within r) (the local
+  point density); w = 1.
 * **model** (``GraspabilityModel``, once per mesh): the known mesh sampled every ``MODEL_SAMPLE_SPACING_M`` (the
   registration's stratified sampler), each sample's seal from the same two tests on the samples, its normal
   agreeing with the face normal within psi; samples grouped into cells of s per normal class (so a cell at a
@@ -71,6 +73,8 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
+from avplug_msgs_py.sensor_spec import axial_noise_sigma_m
+
 from avplug_nodes.core.mesh_cache import BoundedCache, mesh_digest
 from avplug_nodes.core.occupancy_map import OCCUPIED, cell_keys
 from avplug_nodes.core.stable_poses import stable_poses
@@ -89,6 +93,13 @@ RING_MAX_GAP_DEG = 120.0  # the ring's points must surround the contact: no larg
 MIN_RING_POINTS = 6
 MIN_REGISTRATION_POINTS = 30
 FIT_INLIER_FRACTION = 0.9  # new points that fit the last registration this well: no re-registration
+# the grasp planner's settings (``SuctionGraspParams`` fields) that G reads: its cup and tests, its sensor model and
+# the tool test's gripper and margins. The view planner node declares these under the grasp planner's own names, so
+# one -p / parameters-file entry configures both nodes alike.
+GAIN_GRASP_FIELDS = ('cup_diameter_m', 'normal_radius_m', 'max_normal_angle_deg', 'planarity_scale_m',
+                     'quality_threshold', 'depth_noise_base_m', 'depth_noise_quad_m_per_m2', 'depth_noise_z0_m',
+                     'map_margin_m', 'contact_patch_radius_m',
+                     *(f.name for f in dataclasses.fields(GripperModel) if f.name != 'cup_diameter_m'))
 _CLASS_AXES = np.array([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0], [0, 0, 1.0], [0, 0, -1.0]])
 
 # the registration the gain uses: the registrar's own search with smaller budgets (8 yaws, fewer ICP points and
@@ -176,14 +187,27 @@ class LocalPlanarity:
     ring_rms_m: np.ndarray
     surrounded: np.ndarray
     count: np.ndarray
+    ring_count: Optional[np.ndarray] = None  # (M,) points in the ring annulus
+    ring_noise_var_m2: Optional[np.ndarray] = None  # (M,) their mean axial noise variance (None: a noiseless cloud)
+
+    def surface_rms_m(self) -> np.ndarray:
+        """(M,) the ring's RMS distance from its plane that the surface itself accounts for: with a noisy cloud
+        (``ring_noise_var_m2``), the grasp planner's own discount first (``core.suction_grasp``, step 3): a
+        least-squares plane through K points keeps (K - 3) / K of their noise variance in its mean squared
+        residual."""
+        if self.ring_noise_var_m2 is None or self.ring_count is None:
+            return self.ring_rms_m
+        k = np.maximum(self.ring_count, 3.0)
+        return np.sqrt(np.maximum(self.ring_rms_m ** 2 - (k - 3.0) / k * self.ring_noise_var_m2, 0.0))
 
     def seals(self, grasp: SuctionGraspParams) -> np.ndarray:
-        """(M,) bool: the grasp planner would accept the ring here: surrounded, q = ``ring_quality`` >= its
-        threshold, and the ring's plane within psi of the normal."""
+        """(M,) bool: the grasp planner would accept the ring here: surrounded, q = ``ring_quality`` of the
+        surface's own deviation (``surface_rms_m``) >= its threshold, and the ring's plane within psi of the
+        normal."""
         cos_psi = np.cos(np.radians(grasp.max_normal_angle_deg))
         agree = np.abs((self.normal * self.ring_normal).sum(axis=1)) >= cos_psi
         return (self.surrounded & agree
-                & (ring_quality(self.ring_rms_m, grasp.planarity_scale_m) >= grasp.quality_threshold))
+                & (ring_quality(self.surface_rms_m(), grasp.planarity_scale_m) >= grasp.quality_threshold))
 
 
 def _pca(X: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -206,11 +230,14 @@ def _pca(X: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def local_planarity(cloud: np.ndarray, tree: cKDTree, centres: np.ndarray, radius_m: float,
                     normal_radius_m: float, cloud_normals: Optional[np.ndarray] = None,
-                    centre_normals: Optional[np.ndarray] = None) -> LocalPlanarity:
+                    centre_normals: Optional[np.ndarray] = None,
+                    point_noise_var_m2: Optional[np.ndarray] = None) -> LocalPlanarity:
     """The grasp planner's two local tests on a point cloud (vectorized over the centres): the normal from the points
     within ``normal_radius_m`` and the plane of the ring of radius ``radius_m`` (``LocalPlanarity``). With
     ``cloud_normals`` / ``centre_normals`` (a model's face normals) only the neighbours on the centre's side count
-    (n_i . n_c > 0: the far side of a thin wall, e.g. a mug's inner surface 5 mm away, is not under the ring)."""
+    (n_i . n_c > 0: the far side of a thin wall, e.g. a mug's inner surface 5 mm away, is not under the ring).
+    ``point_noise_var_m2`` (per cloud point, m^2): the sensor's axial noise variance of each point, averaged over
+    each ring (``LocalPlanarity.ring_noise_var_m2``) so that ``seals`` discounts it as the grasp planner does."""
     c = np.asarray(centres, dtype=np.float64).reshape(-1, 3)
     m = c.shape[0]
     if m == 0 or len(cloud) == 0:
@@ -245,7 +272,12 @@ def local_planarity(cloud: np.ndarray, tree: cKDTree, centres: np.ndarray, radiu
         wrap = np.where(n_ring > 0, ang[:, 0] + 2.0 * np.pi - last, 2.0 * np.pi)
     max_gap = np.maximum(gaps.max(axis=1, initial=0.0), wrap)
     surrounded = (max_gap <= np.radians(RING_MAX_GAP_DEG)) & (n_ring >= MIN_RING_POINTS)
-    return LocalPlanarity(normal, ring_normal, ring_rms, surrounded, valid.sum(axis=1).astype(np.float64))
+    ring_noise = None
+    if point_noise_var_m2 is not None:
+        var = np.asarray(point_noise_var_m2, dtype=np.float64)[safe]
+        ring_noise = np.where(ring, var, 0.0).sum(axis=1) / np.maximum(n_ring, 1)
+    return LocalPlanarity(normal, ring_normal, ring_rms, surrounded, valid.sum(axis=1).astype(np.float64),
+                          n_ring.astype(np.float64), ring_noise)
 
 
 def fibonacci_sphere(n: int) -> np.ndarray:
@@ -389,20 +421,41 @@ def registration_fits(model: GraspabilityModel, registration: TargetRegistration
     return float(np.mean(d <= tolerance_m + MODEL_SAMPLE_SPACING_M)) >= need
 
 
+def point_noise_variance_m2(cloud: np.ndarray, cameras: np.ndarray, grasp: SuctionGraspParams
+                            ) -> Optional[np.ndarray]:
+    """(F,) each point's axial depth-noise variance (m^2) under the grasp planner's sensor model
+    (``avplug_msgs_py.sensor_spec.axial_noise_sigma_m`` with its ``depth_noise_*`` fields) at the point's distance
+    from its camera (the depth, to within the FOV's slant: at most ~1.2x, which errs towards more discount, as the
+    grasp planner's cup-centre depth does for a tilted ring); 0 where the camera is unknown (NaN). None when the
+    parameters have no noise model (an exact sensor: nothing to discount)."""
+    if grasp.depth_noise_base_m <= 0.0 and grasp.depth_noise_quad_m_per_m2 <= 0.0:
+        return None
+    dist = np.linalg.norm(np.asarray(cameras, dtype=np.float64) - np.asarray(cloud, dtype=np.float64), axis=1)
+    sigma = axial_noise_sigma_m(dist, grasp.depth_noise_base_m, grasp.depth_noise_quad_m_per_m2,
+                                grasp.depth_noise_z0_m)
+    return np.where(np.isfinite(dist), sigma, 0.0) ** 2
+
+
 def observed_elements(cloud: np.ndarray, cameras: np.ndarray, tree: cKDTree, spacing_m: float,
                       grasp: SuctionGraspParams = SuctionGraspParams()) -> SurfaceElements:
     """The observed surface's graspable elements (module docstring): cloud (F, 3) the kept target points, cameras
     (F, 3) the camera position of each (NaN rows: unknown; their normals then point away from the cloud's centroid),
-    tree: ``cKDTree(cloud)``, spacing_m: the element spacing s."""
+    tree: ``cKDTree(cloud)``, spacing_m: the element spacing s. With a noisy sensor in ``grasp`` (its
+    ``depth_noise_base_m`` / ``depth_noise_quad_m_per_m2``, as the grasp planner is configured) the ring test
+    discounts each point's axial noise at its distance from its camera (``point_noise_variance_m2``), as the grasp
+    planner does: without it, a noisy sensor's rings (~1.1 mm of noise alone at 0.5 m, more than the 1 mm of
+    q = 0.75) never seal, and the surface the planner has seen counts as ungraspable however flat it is."""
     cloud = np.asarray(cloud, dtype=np.float64).reshape(-1, 3)
     if len(cloud) == 0:
         return SurfaceElements.empty()
     r = grasp.cup_diameter_m / 2.0
+    all_cams = np.asarray(cameras, dtype=np.float64).reshape(-1, 3)
     _, first, counts = np.unique(cell_keys(cloud, spacing_m), return_index=True, return_counts=True)
     x = cloud[first]
-    lp = local_planarity(cloud, tree, x, r, _normal_radius(grasp))
+    lp = local_planarity(cloud, tree, x, r, _normal_radius(grasp),
+                         point_noise_var_m2=point_noise_variance_m2(cloud, all_cams, grasp))
     n = lp.normal
-    cams = np.asarray(cameras, dtype=np.float64).reshape(-1, 3)[first]
+    cams = all_cams[first]
     towards = np.where(np.isfinite(cams).all(axis=1)[:, None], cams - x, x - cloud.mean(axis=0))
     n = n * np.where((n * towards).sum(axis=1) < 0.0, -1.0, 1.0)[:, None]
     ok = lp.seals(grasp)

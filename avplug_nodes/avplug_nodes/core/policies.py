@@ -5,7 +5,9 @@ Every policy has ``reset(initial_view)``, ``plan(occ_map, target_points_world, c
 builds the one a name asks for; the ``view_planner`` node (``policy:=...``), the in-process benchmark and the bag
 replay all call it, so they run the same policy code.
 
-* ``avplug``: ``view_planner.AvplugPlanner`` (the seed's algorithm); needs the target's mesh.
+* ``avplug``: ``view_planner.AvplugPlanner`` (the seed's algorithm); needs the target's mesh, and takes the grasp
+  planner's ``SuctionGraspParams`` (its graspability gain judges the seen surface with the grasp planner's tests,
+  for the sensor the grasp planner is configured for).
 * ``gridsearch``: ``grid_search.GridSearchPlanner`` (the seed's baseline, a 5 deg raster).
 * ``random``: ``baselines.RandomViewPlanner`` (uniform on V, no revisits).
 * ``nbv``: ``baselines.NbvPlanner`` (volumetric next-best view on the 3-D map, no target prior).
@@ -18,6 +20,7 @@ import trimesh
 
 from avplug_nodes.core.baselines import BaselineParams
 from avplug_nodes.core.sphere import ViewSphere
+from avplug_nodes.core.suction_grasp import SuctionGraspParams
 from avplug_nodes.core.view_planner import AvplugParams
 
 POLICIES = ('avplug', 'gridsearch', 'random', 'nbv')
@@ -25,14 +28,16 @@ POLICIES = ('avplug', 'gridsearch', 'random', 'nbv')
 
 def make_view_planner(policy: str, sphere: ViewSphere, target_mesh: Optional[trimesh.Trimesh] = None,
                       avplug_params: AvplugParams = AvplugParams(), grid_step_deg: float = 5.0,
-                      baseline_params: BaselineParams = BaselineParams()):
-    """The planner of ``policy`` on the view sphere ``sphere`` (module docstring)."""
+                      baseline_params: BaselineParams = BaselineParams(),
+                      grasp_params: SuctionGraspParams = SuctionGraspParams()):
+    """The planner of ``policy`` on the view sphere ``sphere`` (module docstring); ``grasp_params``: the grasp
+    planner's settings (AVPLUG's graspability gain only)."""
     if policy == 'avplug':
         from avplug_nodes.core.view_planner import AvplugPlanner
 
         if target_mesh is None:
             raise ValueError('policy avplug needs the target mesh')
-        return AvplugPlanner(sphere, target_mesh, avplug_params)
+        return AvplugPlanner(sphere, target_mesh, avplug_params, grasp_params)
     if policy == 'gridsearch':
         from avplug_nodes.core.grid_search import GridSearchPlanner
 

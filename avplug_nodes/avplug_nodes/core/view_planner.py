@@ -76,7 +76,9 @@ One ``plan`` call, on the occupancy map M of the current episode (states -1 unkn
    each point's camera, ``_remember_fine``), every candidate gets G(v) in [0, 1], the expected graspable target
    area from v (``avplug_nodes.core.graspability``, whose docstring has the details):
    * surface elements: the observed target surface (local normal + the cup ring's planarity and coverage, the grasp
-     planner's own tests and thresholds: ``SuctionGraspParams`` psi = 15 deg, 15 mm cup, q >= 0.75) and the known
+     planner's own tests and thresholds: ``SuctionGraspParams`` psi = 15 deg, 15 mm cup, q >= 0.75; the planner is
+     given the grasp planner's settings, and with a noisy sensor's ``depth_noise_*`` model the rings discount the
+     noise as the grasp planner's do: ``graspability_noise_model``, default on) and the known
      mesh's unseen surface, placed by registering the mesh to the points (``core.target_registration``, stable
      poses x yaws; redone only when new points do not fit the last pose), weighted by the registration's inlier
      fraction x ``graspability_model_weight`` (halved when ``surface_ambiguous``);
@@ -118,6 +120,7 @@ interface: ``support_plane_slice()``, ``raycast(origins, directions, max_lengths
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 from typing import Optional
@@ -205,6 +208,9 @@ class AvplugParams:
                                                 "step 8; 0: none)", low=0.0, high=60.0)
     max_graspability_rays: int = param(20000, '(view, element) pairs cast for G per plan; an even subset when more '
                                               '(step 8)', low=1)
+    graspability_noise_model: bool = param(True, "with a noisy sensor in the grasp planner's settings (its "
+                                                 "depth_noise_* model), the seen rings discount its noise as the "
+                                                 "grasp planner's do (step 8; off: G tests them as if exact)")
     graspability_tool_check: bool = param(False, "test the gripper's approach sweep of the best views' pairs against "
                                                  "the map's occupied voxels, best view first, until the best is "
                                                  "tested (step 8; off: the line of sight only)")
@@ -296,6 +302,9 @@ class AvplugPlanner:
         self.sphere = sphere
         self.params = params
         self.grasp_params = grasp_params  # step 8: the grasp planner's psi, cup and planarity threshold
+        # the seen surface's rings: with the grasp planner's sensor noise model, or as if the sensor were exact
+        self._observed_grasp_params = (grasp_params if params.graspability_noise_model else dataclasses.replace(
+            grasp_params, depth_noise_base_m=0.0, depth_noise_quad_m_per_m2=0.0))
         self.footprints: list[Footprint] = compute_footprints(
             target_mesh, params.num_rotations, params.max_stable_poses, params.min_pose_probability)
         self._kernels: dict[float, list[tuple[np.ndarray, tuple[int, int]]]] = {}  # per resolution, on first use
@@ -407,7 +416,8 @@ class AvplugPlanner:
             return self._elements_cache[1], {**self._elements_cache[2], 'registered': False}
         cloud = self._fine_points
         tree = cKDTree(cloud) if len(cloud) else None
-        obs = (grasp_gain.observed_elements(cloud, self._fine_cams, tree, model.element_spacing_m, self.grasp_params)
+        obs = (grasp_gain.observed_elements(cloud, self._fine_cams, tree, model.element_spacing_m,
+                                            self._observed_grasp_params)
                if tree is not None else grasp_gain.SurfaceElements.empty())
         info = {'graspability_observed_elements': len(obs), 'graspability_model_elements': 0,
                 'registration_inlier_fraction': None, 'registration_confidence': 0.0, 'registered': False}

@@ -51,6 +51,7 @@ class ReplayParams:
     map_params: MapParams = field(default_factory=MapParams)  # the octree_mapper node's defaults
     episode_params: ExecutiveParams = field(default_factory=ExecutiveParams)  # its resolution rule
     avplug_params: Optional[object] = None  # AvplugParams; None = defaults
+    grasp_params: Optional[object] = None  # the grasp planner's SuctionGraspParams (the gain's tests); None = defaults
     hsv_params: Optional[object] = None  # HsvParams; None = defaults
     grid_step_deg: float = 5.0
     target: str = 'a19_bulb'  # the packaged target model (avplug_nodes.target_models), as the view_planner's
@@ -173,8 +174,10 @@ class _Cores:
                 raise ValueError(f'replay params target: {exc}') from None
         from avplug_nodes.core.view_planner import AvplugParams
         try:
+            from avplug_nodes.core.suction_grasp import SuctionGraspParams
+
             self.planner = make_view_planner(p.policy, self.sphere, mesh, p.avplug_params or AvplugParams(),
-                                             p.grid_step_deg)
+                                             p.grid_step_deg, grasp_params=p.grasp_params or SuctionGraspParams())
         except ValueError as exc:
             raise ValueError(f'replay params policy: {exc}') from None
 
