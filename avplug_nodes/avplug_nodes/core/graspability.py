@@ -444,7 +444,7 @@ def observed_elements(cloud: np.ndarray, cameras: np.ndarray, tree: cKDTree, spa
     ``depth_noise_base_m`` / ``depth_noise_quad_m_per_m2``, as the grasp planner is configured) the ring test
     discounts each point's axial noise at its distance from its camera (``point_noise_variance_m2``), as the grasp
     planner does: without it, a noisy sensor's rings (~1.1 mm of noise alone at 0.5 m, more than the 1 mm of
-    q = 0.75) never seal, and the surface the planner has seen counts as ungraspable however flat it is."""
+    q = 0.75) seldom seal, and the surface the planner has seen counts as ungraspable however flat it is."""
     cloud = np.asarray(cloud, dtype=np.float64).reshape(-1, 3)
     if len(cloud) == 0:
         return SurfaceElements.empty()
