@@ -134,10 +134,11 @@ def declare_params(node, cls: type, prefix: str = '', defaults: Optional[dict] =
     base = cls()
     init_fields = [f for f in dataclasses.fields(cls) if f.init]
     if fields is not None:
-        unknown = sorted(set(fields) - {f.name for f in init_fields})
+        wanted = set(fields)
+        unknown = sorted(wanted - {f.name for f in init_fields})
         if unknown:
             raise ValueError(f'declare_params: {cls.__name__} has no field {", ".join(unknown)}')
-        init_fields = [f for f in init_fields if f.name in set(fields)]
+        init_fields = [f for f in init_fields if f.name in wanted]
     values: dict[str, Any] = {}
     for f in init_fields:
         meta = dict(f.metadata)
