@@ -45,7 +45,6 @@ from avplug_nodes.core.occupancy_map import MapParams, make_map
 from avplug_nodes.core.policies import POLICIES, make_view_planner
 from avplug_nodes.core.view_planner import AvplugParams
 from avplug_nodes.core.sphere import View
-from avplug_nodes.core.suction_grasp import SuctionGraspParams
 from avplug_nodes.core.types import GraspPlanResult, RGBDFrame, SuctionGrasp, ViewPlan
 from sim_bridge import robot_side
 from sim_bridge.objects import TARGET_OBJECT
@@ -155,7 +154,7 @@ class InProcessEpisodeIO:
         mesh = self.target_model if policy == 'avplug' else None
         # the graspability gain judges the seen surface as the grasp planner will (its sensor model included)
         self.view_planner = make_view_planner(policy, world.sphere, mesh, AvplugParams(**(planner_params or {})),
-                                              grasp_params=oracle_grasp_params(grasp_oracle))
+                                              grasp_params=grasp_oracle.planner.params)
         self._keeps_map = self.view_planner.uses_map or getattr(grasp_oracle, 'uses_map', False)
         self._planner_reset = False
         self.frame: Optional[RGBDFrame] = None
@@ -238,13 +237,6 @@ class InProcessEpisodeIO:
         out = r.to_dict() if hasattr(r, 'to_dict') else dict(r)
         out.pop('trajectory', None)  # tool poses: bulky, and not part of the record
         return out
-
-
-def oracle_grasp_params(grasp_oracle) -> SuctionGraspParams:
-    """The robot-side grasp planner's settings of ``grasp_oracle`` (a ``SimGraspOracle``; the defaults for a
-    stand-in without one)."""
-    planner = getattr(grasp_oracle, 'planner', None)
-    return getattr(planner, 'params', None) or SuctionGraspParams()
 
 
 def _view_record(sphere, view: Optional[View]) -> Optional[dict]:

@@ -428,7 +428,7 @@ def point_noise_variance_m2(cloud: np.ndarray, cameras: np.ndarray, grasp: Sucti
     from its camera (the depth, to within the FOV's slant: at most ~1.2x, which errs towards more discount, as the
     grasp planner's cup-centre depth does for a tilted ring); 0 where the camera is unknown (NaN). None when the
     parameters have no noise model (an exact sensor: nothing to discount)."""
-    if grasp.depth_noise_base_m <= 0.0 and grasp.depth_noise_quad_m_per_m2 <= 0.0:
+    if not grasp.has_noise_model:
         return None
     dist = np.linalg.norm(np.asarray(cameras, dtype=np.float64) - np.asarray(cloud, dtype=np.float64), axis=1)
     sigma = axial_noise_sigma_m(dist, grasp.depth_noise_base_m, grasp.depth_noise_quad_m_per_m2,

@@ -523,6 +523,11 @@ class SuctionGraspParams:
         check_fields(self)
 
     @property
+    def has_noise_model(self) -> bool:
+        """Whether the depth sensor has a noise model (``depth_noise_*``): the tests then discount its noise."""
+        return self.depth_noise_base_m > 0.0 or self.depth_noise_quad_m_per_m2 > 0.0
+
+    @property
     def gripper(self) -> GripperModel:
         """The gripper fields as a ``GripperModel``."""
         return GripperModel(**{f.name: getattr(self, f.name) for f in dataclasses.fields(GripperModel)})
@@ -1496,7 +1501,7 @@ class SuctionGraspPlanner:
         normal_angle = _angle_deg(normal[:, 2])
         code[~has_normal] = CANDIDATE_CODES.index('no_normal')
         normal_limit_deg = p.max_normal_angle_deg  # per candidate (an array) once the noise widens it
-        noisy = p.depth_noise_base_m > 0.0 or p.depth_noise_quad_m_per_m2 > 0.0  # the sensor has a noise model
+        noisy = p.has_noise_model
         if noisy and p.normal_noise_allowance_sigmas > 0.0:
             # each difference's z carries sqrt(2) sigma_z over a baseline of 2 k pixels at depth z: its slope, and
             # so the normal's tilt per image axis, errs by ~sqrt(2) sigma_z / baseline (~13 deg for 1.3 mm over
