@@ -14,7 +14,7 @@ from std_msgs.msg import String
 from avplug_msgs_py import names, plan_msgs, voxel_grid
 from avplug_msgs_py.point_cloud2 import cloud_to_xyz
 from avplug_msgs_py.pose import matrix_to_pose_stamped
-from avplug_msgs_py.qos import CLOCK_QOS, LATCHED_QOS, SENSOR_DATA_QOS, qos_for_topic
+from avplug_msgs_py.qos import CLOCK_QOS, EVENT_LOG_QOS, LATCHED_QOS, SENSOR_DATA_QOS
 from avplug_msgs_py.stamps import stamp_to_ns
 from avplug_msgs_py.status import string_msg_to_json
 from avplug_nodes.core.sphere import View
@@ -122,13 +122,16 @@ def test_bag_play_clock_gives_the_same_plans_at_any_rate(ros_node, node_processe
     points: dict[int, str] = {}
     clocks: list[int] = []
     status: list[dict] = []
-    n.create_subscription(PointCloud2, names.VOXEL_MAP_TOPIC,
-                          lambda m: maps.__setitem__(stamp_to_ns(m.header.stamp), _digest(m.data)),
-                          qos_for_topic(names.VOXEL_MAP_TOPIC))
-    n.create_subscription(PointCloud2, names.TARGET_POINTS_TOPIC,
-                          lambda m: points.__setitem__(stamp_to_ns(m.header.stamp),
-                                                       _digest(cloud_to_xyz(m).tobytes())),
-                          qos_for_topic(names.TARGET_POINTS_TOPIC))
+    # every frame's map and points: the nodes publish them latched (reliable, depth 1), and a reader of depth 1
+    # keeps only the newest of two that arrive before this executor takes the first (a fresh clone's CI run lost
+    # the episode's first frame so, its next one 50 ms behind it): this reader keeps up to 100
+    map_sub = n.create_subscription(PointCloud2, names.VOXEL_MAP_TOPIC,
+                                    lambda m: maps.__setitem__(stamp_to_ns(m.header.stamp), _digest(m.data)),
+                                    EVENT_LOG_QOS)
+    points_sub = n.create_subscription(PointCloud2, names.TARGET_POINTS_TOPIC,
+                                       lambda m: points.__setitem__(stamp_to_ns(m.header.stamp),
+                                                                    _digest(cloud_to_xyz(m).tobytes())),
+                                       EVENT_LOG_QOS)
     n.create_subscription(Clock, names.CLOCK_TOPIC, lambda m: clocks.append(stamp_to_ns(m.clock)), CLOCK_QOS)
     n.create_subscription(String, names.PLANNER_STATUS_TOPIC, lambda m: status.append(string_msg_to_json(m)),
                           LATCHED_QOS)
@@ -156,6 +159,9 @@ def test_bag_play_clock_gives_the_same_plans_at_any_rate(ros_node, node_processe
         assert ros_node.spin_until(lambda: camera_subscriptions() >= 6, WAIT_S), camera_subscriptions()
         # and /clock: the three nodes on simulated time and this test
         assert ros_node.spin_until(lambda: len(n.get_subscriptions_info_by_topic(names.CLOCK_TOPIC)) >= 4, WAIT_S)
+        # and this test hears the new mapper's maps and detector's points before the first frame goes out
+        assert ros_node.spin_until(lambda: map_sub.get_publisher_count() >= 1
+                                   and points_sub.get_publisher_count() >= 1, WAIT_S)
         n_subs = camera_subscriptions() + len(n.get_subscriptions_info_by_topic(names.CLOCK_TOPIC))
         for cli in (map_reset, planner_reset):
             assert ros_node.call_service(cli, Trigger.Request(), WAIT_S, wait_for_service_s=WAIT_S).success
